@@ -163,7 +163,7 @@ pub async fn dashboard(session: Session, opts: DashboardOptions, shutdown: Cance
         .await
         .map_err(|e| anyhow::anyhow!("dashboard: listening on {}: {e}", opts.listen))?;
     let local = listener.local_addr()?;
-    println!("dashboard for robot {robot}: http://{local}/");
+    outln!("dashboard for robot {robot}: http://{local}/");
     let swap_timeout = opts.swap_timeout;
     SWAP_TIMEOUT_MS.store(swap_timeout.as_millis() as u64, std::sync::atomic::Ordering::Relaxed);
     let sd = shutdown.clone();

@@ -156,7 +156,7 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         .declare_token(keys.alive("demo", "main"))
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    println!("demo: starting the graph on loopback (peer mode, ports {}..), simulator scenario `demo`", opts.base_port);
+    outln!("demo: starting the graph on loopback (peer mode, ports {}..), simulator scenario `demo`", opts.base_port);
     let mut graph = ProcessGraph::spawn_with_extra_wait(&spec, &[keys.alive("demo", "*")])?;
     let subs = (&ws, &ts, &ss);
     // End-to-end latency is stamped the moment a sample arrives, by a callback of its
@@ -184,12 +184,12 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
     if !started {
         anyhow::bail!("no wrench sample within 60 s: the graph did not come up");
     }
-    println!("phase 1: free motion");
+    outln!("phase 1: free motion");
     pump(&mut c, subs, &mut graph, Duration::from_secs(30), |c| c.wrench.last().is_some_and(|w| w.1 >= 5.9)).await?;
     let free_stops = c.states.iter().filter(|s| s.mode == SafetyMode::ProtectiveStop as i32).map(|s| s.stop_id).max().unwrap_or(0) as usize;
 
     // Phase 2: the collision must latch a stop.
-    println!("phase 2: collision pulse at t = 6.0 s");
+    outln!("phase 2: collision pulse at t = 6.0 s");
     let stopped = pump(&mut c, subs, &mut graph, Duration::from_secs(5), |c| {
         c.states.iter().any(|s| s.mode == SafetyMode::ProtectiveStop as i32)
     })
@@ -208,18 +208,18 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         _ => f64::NAN,
     };
     if let Some(e) = stop_state.as_ref().and_then(|s| s.last_event.as_ref()) {
-        println!("  stop latched: {}", e.detail);
+        outln!("  stop latched: {}", e.detail);
     }
 
     // Phase 3: operator reset once the conditions are clear again.
-    println!("phase 3: reset");
+    outln!("phase 3: reset");
     tokio::time::sleep(Duration::from_millis(500)).await;
     let mut reset_ok = false;
     for _ in 0..40 {
         drain(&mut c, subs.0, subs.1, subs.2);
         match wrenchflow_safety_monitor::reset(&session, &wire, "demo: collision cleared").await {
             Ok(r) => {
-                println!("  {r}");
+                outln!("  {r}");
                 reset_ok = true;
                 break;
             }
@@ -230,7 +230,7 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
     let stops_before_contact = c.states.iter().filter(|s| s.mode == SafetyMode::ProtectiveStop as i32).map(|s| s.stop_id).max().unwrap_or(0);
 
     // Phase 4: the force controller (the sixth binary) takes over.
-    println!("phase 4: force control, {} N along the path, {} s", opts.setpoint_n, opts.contact_s);
+    outln!("phase 4: force control, {} N along the path, {} s", opts.setpoint_n, opts.contact_s);
     let fc_port = opts.base_port + 20;
     let mut fc_args = ZenohArgs::loopback(&[format!("tcp/127.0.0.1:{fc_port}")], &[spec.hub_endpoint()]).to_cli();
     fc_args.extend(robot_args.to_cli());
@@ -278,9 +278,9 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
             b.2 += 1;
         }
     }
-    println!("  contact phase, mean normal force per 2 s (truth / estimate, N):");
+    outln!("  contact phase, mean normal force per 2 s (truth / estimate, N):");
     for (k, (ft, fe, n)) in &buckets {
-        println!("    t {:>5.0}–{:<5.0} {:>7.2} / {:>7.2}", *k as f64 * 2.0, *k as f64 * 2.0 + 2.0, ft / *n as f64, fe / *n as f64);
+        outln!("    t {:>5.0}–{:<5.0} {:>7.2} / {:>7.2}", *k as f64 * 2.0, *k as f64 * 2.0 + 2.0, ft / *n as f64, fe / *n as f64);
     }
 
     // ---- Summary ----
@@ -356,18 +356,18 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         format!("≤ {:.0} ms", bounds.latency_p99_s * 1e3),
         p99 <= bounds.latency_p99_s,
     ));
-    println!();
-    println!("{:<34} {:>14}   {:<12} {}", "result", "measured", "bound", "ok");
+    outln!();
+    outln!("{:<34} {:>14}   {:<12} {}", "result", "measured", "bound", "ok");
     let mut all = true;
     for (name, v, b, ok) in &rows {
         all &= *ok;
-        println!("{:<34} {:>14}   {:<12} {}", name, v, b, if *ok { "ok" } else { "FAIL" });
+        outln!("{:<34} {:>14}   {:<12} {}", name, v, b, if *ok { "ok" } else { "FAIL" });
     }
-    println!("({} wrench samples scored against truth; latency over {} samples)", n, c.latency_s.len());
-    println!("demo {}", if all { "passed" } else { "FAILED" });
+    outln!("({} wrench samples scored against truth; latency over {} samples)", n, c.latency_s.len());
+    outln!("demo {}", if all { "passed" } else { "FAILED" });
 
     if opts.keep_running {
-        println!("--keep-running: the graph stays up on {} (Ctrl-C stops it)", spec.hub_endpoint());
+        outln!("--keep-running: the graph stays up on {} (Ctrl-C stops it)", spec.hub_endpoint());
         let _ = tokio::signal::ctrl_c().await;
     }
     graph.shutdown();

@@ -1,6 +1,8 @@
 //! The `wrenchflow` command-line tool's commands, as library functions so tests and
 //! `--in-process` graphs call them directly.
 
+#[macro_use]
+pub mod out;
 pub mod calibrate;
 pub mod record;
 pub mod estimate;

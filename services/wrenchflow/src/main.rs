@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use wrenchflow::outln;
 use wrenchflow_bus::{cancel_on_signal, init_tracing, open_session, CancellationToken, RobotArgs, ZenohArgs};
 
 #[derive(Parser, Debug)]
@@ -305,21 +306,21 @@ async fn main() -> anyhow::Result<()> {
         Command::Eval { input, estimate, output, from, to } => {
             let opts = wrenchflow_core::eval::EvalOptions { from, to, ..Default::default() };
             let report = wrenchflow_core::eval::evaluate(&input, &estimate, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
-            println!("{report}");
+            outln!("{report}");
             let dir = output.unwrap_or_else(|| {
                 let stem = estimate.file_stem().and_then(|s| s.to_str()).unwrap_or("estimate");
                 estimate.with_file_name(format!("{stem}_eval"))
             });
             report.write_outputs(&dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
-            println!("report: {}/report.json, plots: {}/wrench.svg, {}/scatter.svg", dir.display(), dir.display(), dir.display());
+            outln!("report: {}/report.json, plots: {}/wrench.svg, {}/scatter.svg", dir.display(), dir.display(), dir.display());
         }
         Command::Compare { robot, compare } => {
             let c = wrenchflow::compare::compare(&robot, &compare)?;
-            println!("{}", c.report);
-            println!("{}", c.costs);
+            outln!("{}", c.report);
+            outln!("{}", c.costs);
             let dir = wrenchflow::compare::output_dir(&compare);
             c.write_outputs(&dir).map_err(|e| anyhow::anyhow!("{e}"))?;
-            println!("wrote {}/compare.json, compare.md, cost.json and {} plot(s)", dir.display(), c.plots.len());
+            outln!("wrote {}/compare.json, compare.md, cost.json and {} plot(s)", dir.display(), c.plots.len());
             let failed: usize = c.report.summary.iter().map(|s| s.failed).sum();
             if failed > 0 {
                 eprintln!("{failed} estimator run(s) failed (see the table)");
@@ -402,30 +403,30 @@ async fn main() -> anyhow::Result<()> {
                 opts.body_prior = wrenchflow_core::identify::BodyPrior { mass: body_prior[0], h: body_prior[1], inertia: body_prior[2] };
             }
             let report = wrenchflow_core::identify::identify(&robot, &input, &opts).map_err(|e| anyhow::anyhow!(e))?;
-            println!("{report}");
+            outln!("{report}");
             let cmd: Vec<String> = std::env::args().collect();
             report
                 .params
                 .save_with_header(&output, &format!("# Produced by: {}\n", cmd.join(" ")))
                 .map_err(|e| anyhow::anyhow!(e))?;
-            println!("wrote {}", output.display());
+            outln!("wrote {}", output.display());
         }
         Command::Train(cmd) => wrenchflow::train::run(cmd)?,
         Command::Calibrate { robot: robot_args, input, output, args } => {
             let robot = robot_args.load()?;
             let report = wrenchflow::calibrate::calibrate(&robot, &robot_args.wire_name(&robot), &input, &args)?;
-            println!("{report}");
+            outln!("{report}");
             let cmd: Vec<String> = std::env::args().collect();
             report
                 .calibration
                 .save(&output, &format!("# Kalman filter noise calibration (wrenchflow calibrate; paper 001 §3.2–3.4)\n# Produced by: {}\n", cmd.join(" ")))
                 .map_err(|e| anyhow::anyhow!(e))?;
-            println!("wrote {}", output.display());
+            outln!("wrote {}", output.display());
         }
         Command::Safety { command: SafetyCommand::Reset { zenoh, robot_name, reason } } => {
             let session = open_session(&zenoh).await?;
             let reply = wrenchflow_safety_monitor::reset(&session, &robot_name, &reason).await?;
-            println!("{reply}");
+            outln!("{reply}");
         }
         Command::Swap { zenoh, robot, to, timeout } => {
             if !(timeout.is_finite() && timeout > 0.0) {
@@ -438,7 +439,7 @@ async fn main() -> anyhow::Result<()> {
                 None => wrenchflow_bus::swap::single_robot(&session, t).await.map_err(|e| anyhow::anyhow!(e))?,
             };
             match wrenchflow_bus::swap::request(&session, &robot, &to, t).await {
-                Ok(reply) => println!("{reply}"),
+                Ok(reply) => outln!("{reply}"),
                 Err(e) => {
                     eprintln!("{e}");
                     std::process::exit(2);

@@ -14,21 +14,21 @@ pub async fn up(spec: &GraphSpec, in_process: bool, shutdown: CancellationToken)
     let mut source_done = false;
     if in_process {
         tasks = Some(InProcessGraph::spawn(spec, &session, &[])?);
-        println!("graph up in this process ({} stages on one Zenoh session)", tasks.as_ref().map_or(0, |t| t.tasks.len()));
+        outln!("graph up in this process ({} stages on one Zenoh session)", tasks.as_ref().map_or(0, |t| t.tasks.len()));
     } else {
         let g = ProcessGraph::spawn(spec)?;
         for (name, pid) in g.pids() {
-            println!("  {name:<17} pid {pid}");
+            outln!("  {name:<17} pid {pid}");
         }
         procs = Some(g);
     }
     let hub = spec.hub_endpoint();
-    println!("watch it (Zenoh peer on {hub}):");
-    println!("  wrenchflow record -e {hub} --robot {w} -o run.mcap       # everything, to MCAP (Foxglove opens it)");
-    println!("  keys: wf/{w}/wrench (active), wf/{w}/wrench/<id> (shadows), wf/{w}/safety/state,");
-    println!("        wf/{w}/status/<stage>/<instance> (also answers queries), wf/{w}/alive/**");
-    println!("  reset a protective stop: wrenchflow safety reset -e {hub} --robot-name {w} --reason TEXT");
-    println!("Ctrl-C stops the graph.");
+    outln!("watch it (Zenoh peer on {hub}):");
+    outln!("  wrenchflow record -e {hub} --robot {w} -o run.mcap       # everything, to MCAP (Foxglove opens it)");
+    outln!("  keys: wf/{w}/wrench (active), wf/{w}/wrench/<id> (shadows), wf/{w}/safety/state,");
+    outln!("        wf/{w}/status/<stage>/<instance> (also answers queries), wf/{w}/alive/**");
+    outln!("  reset a protective stop: wrenchflow safety reset -e {hub} --robot-name {w} --reason TEXT");
+    outln!("Ctrl-C stops the graph.");
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => break,
@@ -40,7 +40,7 @@ pub async fn up(spec: &GraphSpec, in_process: bool, shutdown: CancellationToken)
             }
             if !source_done {
                 if let Some(status) = g.source_finished() {
-                    println!("source finished ({status}); the graph stays up until Ctrl-C");
+                    outln!("source finished ({status}); the graph stays up until Ctrl-C");
                     source_done = true;
                 }
             }
