@@ -12,6 +12,7 @@
 #        DATA       the data dir [default: /work/shared/data]
 #        OUT        scratch dir  [default: a fresh temp dir]
 #        PARAMS     use these params instead of identifying on the TUNE split
+#        IDENTIFY_EXTRA extra flags for `wrenchflow identify` (word-split)
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -32,7 +33,7 @@ if [ -z "$params" ]; then
   inputs=(); for f in "${tune[@]}"; do inputs+=("$data/$f.csv"); done
   # The options of the shipped services/core/robots/ur5_ntnu_params.toml (see its header).
   "$bin" identify --robot ur5 --input "${inputs[@]}" --fix-gains 1,2,3,4,5,6 --no-payload \
-    --fit-bodies --body-prior 0.5 0.1 1.0 -o "$params" >"$out/identify.log"
+    --fit-bodies --body-prior 0.5 0.1 1.0 ${IDENTIFY_EXTRA:-} -o "$params" >"$out/identify.log"
 fi
 
 score() {  # input estimate -> "moving_ours moving_ur still_ours still_ur n_moving n_still"

@@ -172,6 +172,10 @@ enum Command {
         /// Zero-phase low-pass before differentiation, Hz.
         #[arg(long, default_value_t = 4.0)]
         filter_hz: f64,
+        /// Also fit each joint's reflected rotor inertia (armature, kg·m², ≥ 0; the model
+        /// adds it to M's diagonal).
+        #[arg(long)]
+        fit_armature: bool,
     },
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
@@ -389,9 +393,10 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz } => {
+        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature } => {
             let robot = robot_args.load()?;
-            let mut opts = wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, ..Default::default() };
+            let mut opts =
+                wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, fit_armature, ..Default::default() };
             for j in &fix_gains {
                 if *j == 0 || *j > robot.model.nv {
                     anyhow::bail!("--fix-gains {j}: joints are 1..={}", robot.model.nv);

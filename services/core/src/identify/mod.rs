@@ -25,6 +25,7 @@
 //! shoulder's tens), negative friction coefficients are clamped to zero (active set), and
 //! the normal equations are solved by a truncated SVD after column scaling.
 
+pub mod consistent;
 pub mod data;
 pub mod params;
 
@@ -69,7 +70,8 @@ pub struct IdentifyOptions {
     /// Fit the bodies' inertial parameters (regularised towards the URDF's).
     pub fit_bodies: bool,
     pub body_prior: BodyPrior,
-    /// Fit a reflected rotor inertia per joint (reported; the rigid-body model cannot use it).
+    /// Fit a reflected rotor inertia per joint (≥ 0; written to the params, the model adds
+    /// it to M's diagonal).
     pub fit_armature: bool,
     /// tanh transition of the Coulomb term written into the params, rad/s.
     pub velocity_scale: f64,
@@ -158,6 +160,9 @@ pub struct IdentifyReport {
     pub dropped_directions: usize,
     /// Friction coefficients the fit wanted negative (clamped to zero).
     pub clamped: Vec<String>,
+    /// With `fit_bodies`: per-joint RMS residual (moving rows, N·m) of the unconstrained
+    /// linear fit, before the physically consistent refit.
+    pub unconstrained_rms: Option<Vec<f64>>,
     pub warnings: Vec<String>,
 }
 
@@ -214,6 +219,7 @@ fn unit_inertia(p: usize) -> Inertia {
 fn zero_model(m: &Model) -> Model {
     let mut z = m.clone();
     z.inertias.iter_mut().for_each(|y| *y = Inertia::zero());
+    z.armature.iter_mut().for_each(|a| *a = 0.0);
     z
 }
 
@@ -335,7 +341,7 @@ fn fit_torque_form(
     data_weight: f64,
     mut nm: Normal,
     clamped: &mut Vec<String>,
-) -> (Solution, Vec<usize>) {
+) -> (Solution, Vec<usize>, Vec<f64>) {
     let n = prep.n;
     loop {
         let free: Vec<usize> = (0..layout.kinds.len()).filter(|&c| layout.free[c]).collect();
@@ -351,15 +357,17 @@ fn fit_torque_form(
         let neg: Vec<usize> = free
             .iter()
             .enumerate()
-            .filter(|(f, &c)| matches!(layout.kinds[c], Kind::Fric(..)) && sol.x[*f] < 0.0)
+            .filter(|(f, &c)| matches!(layout.kinds[c], Kind::Fric(..) | Kind::Armature(_)) && sol.x[*f] < 0.0)
             .map(|(_, &c)| c)
             .collect();
         if neg.is_empty() {
-            return (sol, free);
+            return (sol, free, w);
         }
         for c in neg {
-            if let Kind::Fric(j, p) = layout.kinds[c] {
-                clamped.push(format!("joint {} {}", j + 1, ["coulomb_pos", "coulomb_neg", "viscous_pos", "viscous_neg"][p]));
+            match layout.kinds[c] {
+                Kind::Fric(j, p) => clamped.push(format!("joint {} {}", j + 1, ["coulomb_pos", "coulomb_neg", "viscous_pos", "viscous_neg"][p])),
+                Kind::Armature(j) => clamped.push(format!("joint {} armature", j + 1)),
+                _ => {}
             }
             layout.free[c] = false;
             layout.value[c] = 0.0;
@@ -455,9 +463,10 @@ struct Solution {
     dropped: usize,
 }
 
-/// Solves the weighted, regularised normal equations. `free` lists the free columns;
-/// the prior of a Body parameter is on its deviation (mean 0), of a gain on its value.
-fn solve(nm: &Normal, layout: &Layout, free: &[usize], w: &[f64], data_weight: f64) -> Solution {
+/// The weighted, regularised normal equations `H x = r` over the free columns (`free`
+/// lists them): the fit minimises `xᵀ H x − 2 rᵀ x` (+ a constant). The prior of a Body
+/// parameter is on its deviation (mean 0), of a gain on its value.
+fn normal_system(nm: &Normal, layout: &Layout, free: &[usize], w: &[f64], data_weight: f64) -> (DMatrix<f64>, DVector<f64>) {
     let nf = free.len();
     let mut h = DMatrix::zeros(nf, nf);
     let mut r = DVector::zeros(nf);
@@ -472,6 +481,13 @@ fn solve(nm: &Normal, layout: &Layout, free: &[usize], w: &[f64], data_weight: f
             r[f] += mean / (s * s);
         }
     }
+    (h, r)
+}
+
+/// Solves the weighted, regularised normal equations of [`normal_system`].
+fn solve(nm: &Normal, layout: &Layout, free: &[usize], w: &[f64], data_weight: f64) -> Solution {
+    let nf = free.len();
+    let (h, r) = normal_system(nm, layout, free, w, data_weight);
     // Column scaling so the SVD tolerance is relative per parameter, not per unit.
     let d: Vec<f64> = (0..nf).map(|f| if h[(f, f)] > 0.0 { 1.0 / h[(f, f)].sqrt() } else { 1.0 }).collect();
     let mut hs = h.clone();
@@ -557,7 +573,12 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
         bare.config.payload = None;
         bare.rebuild_model().map_err(|e| e.to_string())?;
     }
-    let prior_model = bare.model.clone();
+    let mut prior_model = bare.model.clone();
+    if opts.fit_armature {
+        // Fitted as absolute values (≥ 0), not as a deviation from the robot's.
+        prior_model.armature.iter_mut().for_each(|a| *a = 0.0);
+        bare.model.armature.iter_mut().for_each(|a| *a = 0.0);
+    }
 
     let mut layout = Layout { kinds: Vec::new(), value: Vec::new(), free: Vec::new(), prior_std: Vec::new() };
     let mut push = |k: Kind, v: f64, free: bool, s: Option<f64>| {
@@ -616,7 +637,7 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     let data_weight = if prep.sample_hz > 0.0 { (2.0 * opts.filter_hz / prep.sample_hz).min(1.0) } else { 1.0 };
 
     let mut clamped = Vec::new();
-    let (mut sol, mut free) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm_full, &mut clamped);
+    let (mut sol, mut free, mut w) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm_full, &mut clamped);
     let mut value = values(&layout, &sol, &free);
     // Gains: in the torque form the noisy current is a regressor, which biases a gain
     // towards zero wherever the friction columns explain most of the current (errors in
@@ -642,17 +663,43 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
                 }
             }
             let nm = accumulate(&mut reg, &layout, prep, opts);
-            (sol, free) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm, &mut clamped);
+            (sol, free, w) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm, &mut clamped);
             value = values(&layout, &sol, &free);
         }
     }
     clamped.sort();
     clamped.dedup();
+    // Physical consistency: the linear fit may give bodies no mass distribution can have
+    // (and an indefinite M somewhere). Refit the same objective within the consistent set.
+    let mut unconstrained = None;
+    if opts.fit_bodies {
+        let nm = accumulate(&mut reg, &layout, prep, opts);
+        let (h, r) = normal_system(&nm, &layout, &free, &w, data_weight);
+        let mut vars = Vec::with_capacity(free.len());
+        let mut priors = Vec::new();
+        for (f, &c) in free.iter().enumerate() {
+            vars.push(match layout.kinds[c] {
+                Kind::Body(k, p) => {
+                    if p == 0 {
+                        priors.push((f, prior_model.inertias[k]));
+                    }
+                    consistent::Var::Body
+                }
+                Kind::Fric(..) | Kind::Armature(_) => consistent::Var::NonNeg,
+                _ => consistent::Var::Free,
+            });
+        }
+        let before: Vec<f64> = (0..n).map(|j| residual_rms(&nm, j, &sol.x)).collect();
+        let (x, _) = consistent::constrained_fit(&h, &r, &sol.x, &vars, &priors)
+            .map_err(|e| format!("identify: the physically consistent refit failed: {e}"))?;
+        sol.x = x;
+        value = values(&layout, &sol, &free);
+        unconstrained = Some(before);
+    }
 
     let mut params = Params::from_robot(&bare);
     params.robot = Some(robot.config.name.clone());
     let mut gain_std = vec![None; n];
-    let _ = &free;
     let mut payload = [0.0; 4];
     let mut bodies: Vec<Inertia> = prior_model.inertias.clone();
     for (c, kind) in layout.kinds.iter().enumerate() {
@@ -699,18 +746,16 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     }
     if opts.fit_bodies {
         params.bodies = bodies.iter().map(BodyIdent::from_inertia).collect();
+        // The refit guarantees it; refuse anything else rather than ship an indefinite M.
         for (k, y) in bodies.iter().enumerate() {
-            if y.mass <= 0.0 || y.inertia_about_com().symmetric_eigenvalues().min() < -1e-6 {
-                warnings.push(format!("body {} identified parameters are not physically consistent (mass {:.3} kg, I_com eigenvalues {:?})", k + 1, y.mass, y.inertia_about_com().symmetric_eigenvalues().as_slice()));
-            }
+            consistent::check_body(k, y).map_err(|e| format!("identify: {e}"))?;
         }
     }
 
     let mut fitted = robot.clone();
     apply(&mut fitted, &params)?;
-    let armature: Vec<f64> = params.joints.iter().map(|j| j.armature.unwrap_or(0.0)).collect();
-    let (joints, files) = evaluate(&fitted, &armature, prep, names, opts.min_speed);
-    let (prior, _) = evaluate(robot, &vec![0.0; n], prep, names, opts.min_speed);
+    let (joints, files) = evaluate(&fitted, prep, names, opts.min_speed);
+    let (prior, _) = evaluate(robot, prep, names, opts.min_speed);
     Ok(IdentifyReport {
         params,
         joint_names: robot.model.joint_names.clone(),
@@ -721,13 +766,14 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
         condition: sol.condition,
         dropped_directions: sol.dropped,
         clamped,
+        unconstrained_rms: unconstrained,
         warnings,
     })
 }
 
-/// Residuals of `robot` (gain × current vs rigid body + friction, plus `armature`·q̈) on
+/// Residuals of `robot` (gain × current vs rigid body with armature + friction) on
 /// preprocessed samples: per joint on the moving samples and on all, and per file.
-pub fn evaluate(robot: &Robot, armature: &[f64], prep: &Prepared, names: &[String], min_speed: f64) -> (Vec<JointResidual>, Vec<FileResidual>) {
+pub fn evaluate(robot: &Robot, prep: &Prepared, names: &[String], min_speed: f64) -> (Vec<JointResidual>, Vec<FileResidual>) {
     let n = robot.n();
     let mut data = Data::new(&robot.model);
     let mut fric = vec![0.0; n];
@@ -742,7 +788,7 @@ pub fn evaluate(robot: &Robot, armature: &[f64], prep: &Prepared, names: &[Strin
         let pf = &mut per_file[prep.file[k]];
         pf.0 += 1;
         for j in 0..n {
-            let e = meas[j] - data.tau[j] - fric[j] - armature.get(j).copied().unwrap_or(0.0) * qdd[j];
+            let e = meas[j] - data.tau[j] - fric[j];
             ra[j] += e * e;
             pf.1[j] += e * e;
             if qd[j].abs() >= min_speed {
@@ -803,11 +849,15 @@ impl fmt::Display for IdentifyReport {
         }
         if self.params.joints.iter().any(|j| j.armature.is_some()) {
             let a: Vec<String> = self.params.joints.iter().map(|j| format!("{:.4}", j.armature.unwrap_or(0.0))).collect();
-            writeln!(f, "  armature (kg·m², not used by the rigid-body model): [{}]", a.join(", "))?;
+            writeln!(f, "  armature (kg·m², reflected rotor inertia, added to M's diagonal): [{}]", a.join(", "))?;
         }
         if !self.params.bodies.is_empty() {
             let m: Vec<String> = self.params.bodies.iter().map(|b| format!("{:.3}", b.mass)).collect();
             writeln!(f, "  body masses (kg): [{}]", m.join(", "))?;
+        }
+        if let Some(u) = &self.unconstrained_rms {
+            let v: Vec<String> = u.iter().map(|x| format!("{x:.3}")).collect();
+            writeln!(f, "  bodies physically consistent (pseudo-inertia PD); unconstrained fit's RMS (N·m): [{}]", v.join(", "))?;
         }
         writeln!(f, "  normal matrix: condition {:.3e}, {} direction(s) dropped", self.condition, self.dropped_directions)?;
         if !self.clamped.is_empty() {

@@ -6,7 +6,7 @@
 //! name = "shoulder_pan_joint"         # optional; checked against the robot when given
 //! drive_gain = 10.7                   # N·m/A
 //! friction = { coulomb_pos = 1.0, coulomb_neg = 1.2, viscous_pos = 0.5, viscous_neg = 0.4 }
-//! armature = 0.0                      # optional: identified, reported only (see below)
+//! armature = 0.0                      # optional: reflected rotor inertia, kg·m² (into model.armature)
 //! [payload]                           # optional: replaces the robot's payload
 //! mass = 0.3
 //! com = [0.0, 0.0, 0.03]
@@ -16,8 +16,9 @@
 //! i_o = [[...], [...], [...]]         # about the joint frame origin (kg·m²)
 //! ```
 //!
-//! `bodies` replace `model.inertias` after the model is rebuilt from the URDF, so they are
-//! lost if `Robot::rebuild_model` runs again: apply the params last.
+//! `bodies` replace `model.inertias` (and `armature` sets `model.armature`) after the model
+//! is rebuilt from the URDF, so they are lost if `Robot::rebuild_model` runs again: apply the
+//! params last.
 use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
@@ -35,8 +36,8 @@ pub struct JointIdent {
     pub drive_gain: f64,
     #[serde(default)]
     pub friction: Friction,
-    /// Reflected rotor inertia, kg·m², when it was identified. The rigid-body model has no
-    /// armature term, so `apply` does not use it; it is kept to document the fit.
+    /// Reflected rotor inertia, kg·m², when it was identified: `apply` puts it into the
+    /// model's `armature` (M_jj += a_j, τ_j += a_j q̈_j).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub armature: Option<f64>,
 }
@@ -92,7 +93,8 @@ impl Params {
                 .config
                 .joints
                 .iter()
-                .map(|j| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: None })
+                .zip(&robot.model.armature)
+                .map(|(j, &a)| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: (a != 0.0).then_some(a) })
                 .collect(),
             payload: robot.config.payload,
             bodies: Vec::new(),
@@ -143,8 +145,8 @@ impl Params {
             }
             j.friction.validate().map_err(|m| format!("joints[{i}].friction: {m}"))?;
             if let Some(a) = j.armature {
-                if !a.is_finite() {
-                    return Err(format!("joints[{i}].armature = {a}: must be finite"));
+                if !(a.is_finite() && a >= 0.0) {
+                    return Err(format!("joints[{i}].armature = {a}: must be finite and >= 0"));
                 }
             }
         }
@@ -210,6 +212,9 @@ pub fn apply(robot: &mut Robot, params: &Params) -> Result<(), String> {
             r.model = r.model.with_payload(p).map_err(|e| format!("{src}: payload: {e}"))?;
         }
         r.config.payload = payload;
+    }
+    for (a, j) in r.model.armature.iter_mut().zip(&params.joints) {
+        *a = j.armature.unwrap_or(0.0);
     }
     *robot = r;
     Ok(())

@@ -1,4 +1,4 @@
-//! Composite rigid-body algorithm: joint-space inertia matrix.
+//! Composite rigid-body algorithm: joint-space inertia matrix (with the joints' armature).
 use nalgebra::DMatrix;
 
 use super::spatial::Force;
@@ -13,7 +13,7 @@ pub fn crba<'a>(model: &Model, data: &'a mut Data, q: &[f64]) -> &'a DMatrix<f64
         // Composite inertia of the sub-tree at i is complete here (children added below).
         let s = motion_subspace(model, i);
         let mut f: Force = data.ycrb[i].mul_motion(&s);
-        data.m[(i, i)] = s.dot(&f);
+        data.m[(i, i)] = s.dot(&f) + model.armature[i];
         // Carry the force S_i-column up the chain: M[j, i] = S_jᵀ X_j^i* F.
         let mut j = i;
         while let Some(p) = model.parents[j] {

@@ -133,6 +133,10 @@ pub struct Model {
     /// URDF velocity and effort limits (0 when the URDF gives none).
     pub velocity_limits: Vec<f64>,
     pub effort_limits: Vec<f64>,
+    /// Reflected rotor inertia per joint, kg·m² (0 from a URDF, which has none; set from
+    /// identified params). Adds `a_j q̈_j` to the RNEA torque and `a_j` to `M_jj`: a rotor
+    /// turning with the joint through a gear of ratio r adds r²·I_rotor about the joint axis.
+    pub armature: Vec<f64>,
 }
 
 impl Model {

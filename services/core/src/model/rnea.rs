@@ -1,7 +1,8 @@
 //! Recursive Newton–Euler inverse dynamics and the terms derived from it.
 //!
-//! `τ = M(q) q̈ + C(q, q̇) q̇ + g(q)`; rigid-body terms only (no friction, no rotor inertia:
-//! friction is added from the robot configuration, see [`super::friction`]).
+//! `τ = M(q) q̈ + C(q, q̇) q̇ + g(q)`; rigid-body terms plus the joints' reflected rotor
+//! inertia (`model.armature`, part of M), no friction (added from the robot configuration,
+//! see [`super::friction`]).
 use nalgebra::{DVector, Vector3};
 
 use super::spatial::{Force, Motion};
@@ -46,7 +47,7 @@ fn rnea_pass(model: &Model, data: &mut Data, q: &[f64], qd: Option<&[f64]>, qdd:
     }
     for i in (0..n).rev() {
         let s = motion_subspace(model, i);
-        data.tau[i] = s.dot(&data.f[i]);
+        data.tau[i] = s.dot(&data.f[i]) + qdd.map_or(0.0, |v| model.armature[i] * v[i]);
         if let Some(p) = model.parents[i] {
             let fp: Force = data.li_m_i[i].act_force(&data.f[i]);
             data.f[p] = data.f[p].add(&fp);

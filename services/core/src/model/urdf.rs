@@ -319,5 +319,6 @@ pub(crate) fn build_model(xml: &str, tool_frame: &str) -> Result<Model, ModelErr
         upper_limits: upper,
         velocity_limits: vel,
         effort_limits: eff,
+        armature: vec![0.0; n],
     })
 }
