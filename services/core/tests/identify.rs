@@ -205,3 +205,97 @@ fn bad_inputs_are_errors_naming_the_file_and_line() {
     assert!(identify::identify(&robot, &[dir.join("missing.csv")], &opts).unwrap_err().contains("missing.csv"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Smallest eigenvalue of M(q) over `qs` (rows of n joint angles).
+fn min_mass_eigenvalue(robot: &Robot, qs: impl Iterator<Item = Vec<f64>>) -> f64 {
+    let mut data = Data::new(&robot.model);
+    let mut lo = f64::INFINITY;
+    for q in qs {
+        let m = model::crba(&robot.model, &mut data, &q).clone();
+        lo = lo.min(m.symmetric_eigenvalues().min());
+    }
+    lo
+}
+
+#[test]
+fn armature_is_recovered_and_the_body_fit_is_physically_consistent() {
+    // Truth: the URDF with the wrist 30 % lighter plus a rotor inertia on every joint. An
+    // unconstrained body fit is free to trade the rotor inertia against inconsistent link
+    // inertias; the refit must come out consistent (pseudo-inertia PD for every body, so
+    // M(q) PD everywhere) and still explain the torques, with the armature ≥ 0 recovered
+    // on the joints where it is not confounded with a body (wrist 1–3: the rotor of joint
+    // 1 and 2 turns like the body's own inertia about that axis).
+    let mut truth = truth_robot();
+    truth.config.payload = None;
+    truth.rebuild_model().unwrap();
+    truth.model = truth.model.with_scaled_link_masses(&[1.0, 1.0, 1.0, 0.7, 0.7, 0.7]).unwrap();
+    let arm = [1.5, 1.3, 1.9, 0.3, 0.13, 0.2];
+    truth.model.armature = arm.to_vec();
+    let recs = [simulate(&truth, 0.02, 5)];
+    let mut prior = Robot::load("ur5").unwrap();
+    for (jp, jt) in prior.config.joints.iter_mut().zip(&truth.config.joints) {
+        jp.drive_gain = jt.drive_gain;
+    }
+    prior.rebuild_model().unwrap();
+    let opts = IdentifyOptions {
+        fixed_gains: (0..6).collect(),
+        fit_payload: false,
+        fit_bodies: true,
+        fit_armature: true,
+        body_prior: identify::BodyPrior { mass: 0.5, h: 0.1, inertia: 1.0 },
+        ..Default::default()
+    };
+    let rep = identify::identify_recordings(&prior, &recs, &opts).unwrap();
+    println!("{rep}");
+    for (k, b) in rep.params.bodies.iter().enumerate() {
+        identify::consistent::check_body(k, &b.to_inertia()).unwrap();
+    }
+    for (j, (r, p)) in rep.joints.iter().zip(&rep.prior).enumerate() {
+        let k = truth.config.joints[j].drive_gain;
+        assert!(r.rms < 0.06 * k, "joint {} residual {} (prior model {})", j + 1, r.rms, p.rms);
+    }
+    for j in 3..6 {
+        let a = rep.params.joints[j].armature.unwrap();
+        assert!((a - arm[j]).abs() < 0.25 * arm[j] + 0.02, "joint {} armature {a} vs {}", j + 1, arm[j]);
+    }
+    let mut fitted = prior.clone();
+    identify::apply(&mut fitted, &rep.params).unwrap();
+    let lo = min_mass_eigenvalue(&fitted, recs[0].q.chunks(6).map(|c| c.to_vec()));
+    assert!(lo > 0.05, "M(q) smallest eigenvalue {lo}");
+}
+
+#[test]
+fn shipped_ur5_params_are_physically_consistent_with_m_positive_definite() {
+    // services/core/robots/ur5_ntnu_params.toml: every body a possible mass distribution,
+    // armature > 0, and M(q) positive definite on every row of both real-arm fixtures and
+    // on 20 000 pseudo-random poses (consistency implies it for every pose; this checks the
+    // whole path from the file to the model).
+    let mut robot = Robot::load("ur5").unwrap();
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("robots/ur5_ntnu_params.toml");
+    let params = Params::load(&path).unwrap();
+    assert_eq!(params.bodies.len(), 6);
+    for (k, b) in params.bodies.iter().enumerate() {
+        identify::consistent::check_body(k, &b.to_inertia()).unwrap();
+    }
+    for (j, jp) in params.joints.iter().enumerate() {
+        assert!(jp.armature.is_some_and(|a| a > 0.0), "joint {} armature {:?}", j + 1, jp.armature);
+    }
+    identify::apply(&mut robot, &params).unwrap();
+    let mut rows = Vec::new();
+    for f in [fixture("ur5_ntnu_movement_no8_excerpt.csv"), PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/eval/ur5_standstill_forcesensor_fx.csv")] {
+        let rec = Recording::from_csv(&f, 6).unwrap();
+        assert!(rec.q.len() >= 6 * 1000, "{}: {} rows", f.display(), rec.q.len() / 6);
+        rows.extend(rec.q.chunks(6).map(|c| c.to_vec()));
+    }
+    let lo_rows = min_mass_eigenvalue(&robot, rows.into_iter());
+    let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut next = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 * std::f64::consts::PI - std::f64::consts::PI
+    };
+    let lo_rand = min_mass_eigenvalue(&robot, (0..20_000).map(|_| (0..6).map(|_| next()).collect()));
+    println!("M(q) smallest eigenvalue: fixtures {lo_rows:.4}, random poses {lo_rand:.4} kg·m²");
+    assert!(lo_rows > 0.05 && lo_rand > 0.05, "M(q) smallest eigenvalue {lo_rows} / {lo_rand}");
+}

@@ -167,7 +167,8 @@ enum Command {
         #[arg(long)]
         fit_bodies: bool,
         /// Prior std of the body parameters: mass (kg), m·c (kg·m), inertia (kg·m²).
-        #[arg(long, value_delimiter = ',', num_args = 3)]
+        /// Three numbers, comma- or space-separated.
+        #[arg(long, value_delimiter = ',', num_args = 1..=3)]
         body_prior: Vec<f64>,
         /// Zero-phase low-pass before differentiation, Hz.
         #[arg(long, default_value_t = 4.0)]
@@ -402,6 +403,9 @@ async fn main() -> anyhow::Result<()> {
                     anyhow::bail!("--fix-gains {j}: joints are 1..={}", robot.model.nv);
                 }
                 opts.fixed_gains.push(j - 1);
+            }
+            if !body_prior.is_empty() && body_prior.len() != 3 {
+                anyhow::bail!("--body-prior: 3 numbers (mass kg, m·c kg·m, inertia kg·m²), got {}", body_prior.len());
             }
             if body_prior.len() == 3 {
                 opts.body_prior = wrenchflow_core::identify::BodyPrior { mass: body_prior[0], h: body_prior[1], inertia: body_prior[2] };
