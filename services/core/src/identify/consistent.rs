@@ -321,6 +321,9 @@ mod tests {
         for t in 0..10 {
             v[t] += x[t];
         }
-        assert!(consistency_margin(&body_from_vector(&v)) >= 0.0 && x[10] == 0.0 && df > 0.0);
+        // On the boundary of the consistent set (margin ≈ 0 up to rounding), bound active.
+        let y = body_from_vector(&v);
+        assert!(check_body(0, &y).is_ok() && x[10] == 0.0 && df > 0.0, "margin {} x10 {} df {df}", consistency_margin(&y), x[10]);
+        assert!(y.i_o[(2, 2)] > prior.i_o[(2, 2)], "Izz should still move towards the target: {}", y.i_o[(2, 2)]);
     }
 }
