@@ -65,7 +65,7 @@ fn stiction_dead_zone_beats_the_vendor_on_the_ft_file() {
     let (ours, vendor) = score(stiction::DEFAULT_FRACTION);
     assert!((vendor - 8.02).abs() < 0.05, "UR's own |F| RMSE {vendor:.3} N (data README: 8.0)");
     assert!(ours <= 6.0, "|F| RMSE {ours:.3} N vs the bar 6 N");
-    // Without it, the joints' stiction at rest dominates (≈ 10.9 N): the dead-zone is what
+    // Without it, the joints' stiction at rest dominates (≈ 11.6 N): the dead-zone is what
     // makes the difference, not something else in the path.
     let (off, _) = score(0.0);
     assert!(off > 9.0 && ours < off - 3.0, "without the dead-zone {off:.3} N, with it {ours:.3} N");
