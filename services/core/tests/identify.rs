@@ -287,6 +287,23 @@ fn shipped_ur5_params_are_physically_consistent_with_m_positive_definite() {
         assert!(rec.q.len() >= 6 * 1000, "{}: {} rows", f.display(), rec.q.len() / 6);
         rows.extend(rec.q.chunks(6).map(|c| c.to_vec()));
     }
+    // Every row of every real recording too, where the data set is at hand (the public
+    // shared/data next to the repository, or $WRENCHFLOW_UR5_DATA).
+    let data_dir = std::env::var_os("WRENCHFLOW_UR5_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ur5-ntnu"));
+    if let Ok(dir) = std::fs::read_dir(&data_dir) {
+        let mut files: Vec<PathBuf> = dir.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "csv")).collect();
+        files.sort();
+        for f in &files {
+            let rec = Recording::from_csv(f, 6).unwrap();
+            let lo = min_mass_eigenvalue(&robot, rec.q.chunks(6).map(|c| c.to_vec()));
+            println!("{}: {} rows, M(q) smallest eigenvalue {lo:.4}", f.display(), rec.q.len() / 6);
+            assert!(lo > 0.05, "{}: M(q) smallest eigenvalue {lo}", f.display());
+        }
+    } else {
+        println!("{}: not found, real recordings not checked (fixtures only)", data_dir.display());
+    }
     let lo_rows = min_mass_eigenvalue(&robot, rows.into_iter());
     let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
     let mut next = move || {
