@@ -168,11 +168,16 @@ enum Command {
         #[arg(long)]
         fit_bodies: bool,
         /// Prior std of the body parameters: mass (kg), m·c (kg·m), inertia (kg·m²).
-        #[arg(long, value_delimiter = ',', num_args = 3)]
+        /// Three numbers, comma- or space-separated.
+        #[arg(long, value_delimiter = ',', num_args = 1..=3)]
         body_prior: Vec<f64>,
         /// Zero-phase low-pass before differentiation, Hz.
         #[arg(long, default_value_t = 4.0)]
         filter_hz: f64,
+        /// Also fit each joint's reflected rotor inertia (armature, kg·m², ≥ 0; the model
+        /// adds it to M's diagonal).
+        #[arg(long)]
+        fit_armature: bool,
     },
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
@@ -390,14 +395,18 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz } => {
+        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature } => {
             let robot = robot_args.load()?;
-            let mut opts = wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, ..Default::default() };
+            let mut opts =
+                wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, fit_armature, ..Default::default() };
             for j in &fix_gains {
                 if *j == 0 || *j > robot.model.nv {
                     anyhow::bail!("--fix-gains {j}: joints are 1..={}", robot.model.nv);
                 }
                 opts.fixed_gains.push(j - 1);
+            }
+            if !body_prior.is_empty() && body_prior.len() != 3 {
+                anyhow::bail!("--body-prior: 3 numbers (mass kg, m·c kg·m, inertia kg·m²), got {}", body_prior.len());
             }
             if body_prior.len() == 3 {
                 opts.body_prior = wrenchflow_core::identify::BodyPrior { mass: body_prior[0], h: body_prior[1], inertia: body_prior[2] };
