@@ -4,11 +4,13 @@
 //! around `wrenchflow-core` built from these pieces.
 
 pub mod args;
+pub mod inbox;
 pub mod robot;
 pub mod status;
 pub mod swap;
 
 pub use args::{init_tracing, ZenohArgs};
+pub use inbox::{Admitted, Inbox};
 pub use robot::RobotArgs;
 pub use status::{StatusHandle, StatusReporter};
 pub use tokio_util::sync::CancellationToken;

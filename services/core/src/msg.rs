@@ -21,6 +21,15 @@ macro_rules! names {
 names!(JointState, Truth, ModelSample, ExternalTorque, Wrench, SafetyState, StopCommand, StopAck, JointCommand, Status);
 names!(ActiveEstimator);
 
+/// A sample of a data stream: it carries the source's [`Header`] (seq, time, trace).
+pub trait Headed {
+    fn header(&self) -> Option<&Header>;
+}
+macro_rules! headed {
+    ($($t:ident),*) => { $(impl Headed for $t { fn header(&self) -> Option<&Header> { self.header.as_ref() } })* };
+}
+headed!(JointState, Truth, ModelSample, ExternalTorque, Wrench, SafetyState, JointCommand);
+
 impl Header {
     /// A fresh header for a sample produced at the source.
     pub fn source(robot: &str, seq: u64, stamp_ns: u64, source_time: f64) -> Self {

@@ -2,11 +2,10 @@
 
 use std::time::{Duration, Instant};
 
-use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
+use wrenchflow_bus::{declare_alive, subscribe, Admitted, CancellationToken, Inbox, Pub, Qos, StatusHandle, StatusReporter};
 use wrenchflow_core::dynamics::{DynamicsModel, ModelStage, ModelStageConfig};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::msg::JointState;
-use wrenchflow_core::seq::{SeqCheck, SeqTracker};
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
 
@@ -38,38 +37,18 @@ pub async fn run(
     let mut out = Pub::declare(&session, keys.model(), Qos::Data).await?;
     let sub = subscribe(&session, keys.joint_state()).await?;
     let _token = declare_alive(&session, &keys, stage::DYNAMICS, &config.instance).await?;
-    let mut seq = SeqTracker::default();
+    let mut inbox = Inbox::new(status.clone());
 
     loop {
         let s = tokio::select! { _ = shutdown.cancelled() => break, s = sub.recv_async() => s };
         let Ok(s) = s else { break };
         let received = now_ns();
-        status.sample_in();
-        let key = s.key_expr().to_string();
-        let js = match decode::<JointState>(&key, &s.payload().to_bytes()) {
-            Ok(js) => js,
-            Err(e) => {
-                status.reject("malformed", e);
-                continue;
-            }
-        };
-        let Some(header) = js.header.as_ref() else {
-            status.reject("malformed", format!("{key}: JointState without header"));
-            continue;
-        };
-        match seq.check(header.seq) {
-            SeqCheck::Next => {}
-            SeqCheck::Gap(missing) => status.reject("gap", format!("{key}: {missing} samples missing before seq {}", header.seq)),
-            SeqCheck::Stale => {
-                status.reject("out_of_order", format!("{key}: seq {} after {}", header.seq, seq.last().unwrap_or(0)));
-                continue;
-            }
-        }
-        status.observe_trace(header, received);
-        let t = header.source_time;
+        let Some(Admitted { msg: js, seq, source_time }) = inbox.admit_sample::<JointState>(&s, received) else { continue };
+        let key = s.key_expr();
+        let t = source_time;
         let started = Instant::now();
         if let Err(e) = stage.step(t, &js.q, &js.qd) {
-            status.reject(e.cause(), format!("{key} seq {}: {e}", header.seq));
+            status.reject(e.cause(), format!("{key} seq {seq}: {e}"));
             continue;
         }
         status.step_cost(started.elapsed().as_secs_f64());

@@ -3,11 +3,10 @@
 
 use std::time::{Duration, Instant};
 
-use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
+use wrenchflow_bus::{declare_alive, subscribe, Admitted, CancellationToken, Inbox, Pub, Qos, StatusHandle, StatusReporter};
 use wrenchflow_core::estimator::{self, Estimator, EstimatorOutput, EstimatorParams};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::msg::ModelSample;
-use wrenchflow_core::seq::{SeqCheck, SeqTracker};
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
 
@@ -116,39 +115,19 @@ pub async fn run(
     let sub = subscribe(&session, keys.model()).await?;
     let _token = declare_alive(&session, &keys, stage::ESTIMATOR, &config.id).await?;
     let mut out = EstimatorOutput::new(n);
-    let mut seq = SeqTracker::default();
+    let mut inbox = Inbox::new(status.clone());
 
     loop {
         let s = tokio::select! { _ = shutdown.cancelled() => break, s = sub.recv_async() => s };
         let Ok(s) = s else { break };
         let received = now_ns();
-        status.sample_in();
-        let key = s.key_expr().to_string();
-        let ms = match decode::<ModelSample>(&key, &s.payload().to_bytes()) {
-            Ok(m) => m,
-            Err(e) => {
-                status.reject("malformed", e);
-                continue;
-            }
-        };
-        let Some(header) = ms.header.as_ref() else {
-            status.reject("malformed", format!("{key}: ModelSample without header"));
-            continue;
-        };
-        match seq.check(header.seq) {
-            SeqCheck::Next => {}
-            SeqCheck::Gap(k) => status.reject("gap", format!("{key}: {k} samples missing before seq {}", header.seq)),
-            SeqCheck::Stale => {
-                status.reject("out_of_order", format!("{key}: seq {} is not after {}", header.seq, seq.last().unwrap_or(0)));
-                continue;
-            }
-        }
-        status.observe_trace(header, received);
+        let Some(Admitted { msg: ms, seq, .. }) = inbox.admit_sample::<ModelSample>(&s, received) else { continue };
+        let key = s.key_expr();
         let started = Instant::now();
         let mut ext = match estimator::step_model_sample(est.as_mut(), &config.id, &ms, &mut out) {
             Ok(e) => e,
             Err(e) => {
-                status.reject("bad_input", format!("{key} seq {}: {e}", header.seq));
+                status.reject("bad_input", format!("{key} seq {seq}: {e}"));
                 continue;
             }
         };

@@ -13,12 +13,11 @@
 use std::time::{Duration, Instant};
 
 use wrenchflow_bus::zenoh::Session;
-use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
+use wrenchflow_bus::{declare_alive, decode, subscribe, Admitted, CancellationToken, Inbox, Pub, Qos, StatusHandle, StatusReporter};
 use wrenchflow_core::control::{Axis, AxisSet, ControllerConfig, HoldReason, HybridController, Outcome};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::msg::{SafetyMode, SafetyState, Wrench};
-use wrenchflow_core::seq::{SeqCheck, SeqTracker};
 use wrenchflow_core::time::now_ns;
 
 /// Everything `run` needs besides the session and the robot.
@@ -231,7 +230,7 @@ pub async fn run(
         ctrl.set_running(false);
     }
     let mut gate = Gate { timeout: config.safety_timeout, last_running: None, stop_id: None };
-    let mut seq = SeqTracker::default();
+    let mut inbox = Inbox::new(status.clone());
     let mut started: Option<Instant> = None;
     let mut holds = [0u64; 4];
     let mut n_steps = 0u64;
@@ -268,28 +267,7 @@ pub async fn run(
             s = wrench_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 let received = now_ns();
-                status.sample_in();
-                let key = s.key_expr().to_string();
-                let w = match decode::<Wrench>(&key, &s.payload().to_bytes()) {
-                    Ok(w) => w,
-                    Err(e) => {
-                        status.reject("malformed", e);
-                        continue;
-                    }
-                };
-                let Some(header) = w.header.as_ref() else {
-                    status.reject("malformed", format!("{key}: Wrench without header"));
-                    continue;
-                };
-                match seq.check(header.seq) {
-                    SeqCheck::Next => {}
-                    SeqCheck::Gap(k) => status.reject("gap", format!("{key}: {k} samples missing before seq {}", header.seq)),
-                    SeqCheck::Stale => {
-                        status.reject("out_of_order", format!("{key}: seq {} is not after {}", header.seq, seq.last().unwrap_or(0)));
-                        continue;
-                    }
-                }
-                status.observe_trace(header, received);
+                let Some(Admitted { msg: w, seq, .. }) = inbox.admit_sample::<Wrench>(&s, received) else { continue };
                 if config.safety_timeout.is_some() && !gate.fresh() {
                     ctrl.set_running(false);
                 }
@@ -316,7 +294,7 @@ pub async fn run(
                             HoldReason::Invalid => 3,
                         }] += 1;
                     }
-                    Err(e) => status.reject(e.cause(), format!("{key} seq {}: {e}", header.seq)),
+                    Err(e) => status.reject(e.cause(), format!("{} seq {seq}: {e}", s.key_expr())),
                 }
                 if n_steps % 100 == 1 {
                     status.set_detail(format!(

@@ -1,0 +1,89 @@
+//! The admission every stage applies to the samples of its input stream, so no stage
+//! shell repeats it: decode, require a header, drop a duplicate or older seq (a stage must
+//! never step its algorithm backwards), count a gap but keep the sample (upstream lost
+//! data; the newest sample is still the best one), note the header's trace for the
+//! latency statistics. Each rejection is counted by cause in the stage's status with a
+//! message naming the key and seq.
+
+use prost::Message;
+use wrenchflow_core::msg::{Headed, MessageName};
+use wrenchflow_core::seq::{SeqCheck, SeqTracker};
+
+use crate::{decode, StatusHandle};
+
+/// An admitted sample with its header's seq and source time.
+pub struct Admitted<M> {
+    pub msg: M,
+    pub seq: u64,
+    pub source_time: f64,
+}
+
+pub struct Inbox {
+    seq: SeqTracker,
+    status: StatusHandle,
+}
+
+impl Inbox {
+    pub fn new(status: StatusHandle) -> Self {
+        Inbox { seq: SeqTracker::default(), status }
+    }
+
+    /// The sample on `key`, or `None` when it must be dropped (already counted).
+    pub fn admit<M: Message + Default + Headed + MessageName>(&mut self, key: &str, payload: &[u8], received_ns: u64) -> Option<Admitted<M>> {
+        self.status.sample_in();
+        let msg = match decode::<M>(key, payload) {
+            Ok(m) => m,
+            Err(e) => {
+                self.status.reject("malformed", e);
+                return None;
+            }
+        };
+        let Some(header) = msg.header() else {
+            let name = M::NAME.rsplit('.').next().unwrap_or(M::NAME);
+            self.status.reject("malformed", format!("{key}: {name} without header"));
+            return None;
+        };
+        match self.seq.check(header.seq) {
+            SeqCheck::Next => {}
+            SeqCheck::Gap(k) => self.status.reject("gap", format!("{key}: {k} samples missing before seq {}", header.seq)),
+            SeqCheck::Stale => {
+                let last = self.seq.last().unwrap_or(0);
+                self.status.reject("out_of_order", format!("{key}: seq {} is not after {last}", header.seq));
+                return None;
+            }
+        }
+        self.status.observe_trace(header, received_ns);
+        let (seq, source_time) = (header.seq, header.source_time);
+        Some(Admitted { msg, seq, source_time })
+    }
+
+    /// [`Self::admit`] for a Zenoh sample.
+    pub fn admit_sample<M: Message + Default + Headed + MessageName>(&mut self, s: &zenoh::sample::Sample, received_ns: u64) -> Option<Admitted<M>> {
+        self.admit(s.key_expr().as_str(), &s.payload().to_bytes(), received_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wrenchflow_core::msg::{Header, JointState};
+
+    fn encoded(seq: Option<u64>) -> Vec<u8> {
+        let js = JointState { header: seq.map(|s| Header::source("r", s, 0, 0.0)), ..Default::default() };
+        js.encode_to_vec()
+    }
+
+    #[test]
+    fn drops_malformed_headerless_and_stale_counts_gaps() {
+        let status = StatusHandle::new("r", "dynamics", "main");
+        let mut inbox = Inbox::new(status.clone());
+        assert!(inbox.admit::<JointState>("k", &encoded(Some(1)), 0).is_some());
+        assert!(inbox.admit::<JointState>("k", &[0xff, 0xff, 0xff], 0).is_none());
+        assert!(inbox.admit::<JointState>("k", &encoded(None), 0).is_none());
+        assert!(inbox.admit::<JointState>("k", &encoded(Some(1)), 0).is_none(), "duplicate");
+        assert!(inbox.admit::<JointState>("k", &encoded(Some(4)), 0).is_some(), "a gap keeps the sample");
+        let r = status.rejects();
+        assert_eq!((r["malformed"], r["out_of_order"], r["gap"]), (2, 1, 1));
+        assert_eq!(status.counts().0, 5, "every sample counted in");
+    }
+}
