@@ -31,13 +31,28 @@ fn main() -> Result<(), String> {
     for f in files {
         recs.push(svr_train::collect(f, &mut open(f)?, &mut stage()?)?);
     }
-    // SVR_SAMPLES / SVR_ITERATIONS override the defaults (for a quicker run).
+    // SVR_SAMPLES / SVR_ITERATIONS / SVR_PARTICLES override the defaults (to size a run
+    // to the CPU at hand).
     let env = |k: &str, d: usize| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
     let d = TrainOptions::default();
-    let opts = TrainOptions { samples: env("SVR_SAMPLES", d.samples), iterations: env("SVR_ITERATIONS", d.iterations), ..d };
+    let opts = TrainOptions {
+        samples: env("SVR_SAMPLES", d.samples),
+        iterations: env("SVR_ITERATIONS", d.iterations),
+        particles: env("SVR_PARTICLES", d.particles),
+        ..d
+    };
+    let carries_load = |v: &[f64]| {
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt() >= 0.5
+    };
     println!("samples {} iterations {} particles {}", opts.samples, opts.iterations, opts.particles);
     let mut all_r = Vec::new();
     for (h, held) in files.iter().enumerate() {
+        if !recs[h].y.iter().any(|y| carries_load(y)) {
+            // No R to report on a file without load (free motion): not worth a training run.
+            println!("{held}: no joint carries load, fold skipped");
+            continue;
+        }
         let train: Vec<_> = recs.iter().enumerate().filter(|(i, _)| *i != h).map(|(_, r)| r.clone()).collect();
         let t0 = std::time::Instant::now();
         let (model, _) = svr_train::train(&train, &[], &opts, &mut |_, _| {})?;
@@ -55,10 +70,8 @@ fn main() -> Result<(), String> {
             let truth = &recs[h].y[j];
             let est: Vec<f64> = rows.iter().map(|r| r.tau_ext[j]).collect();
             let m = wrenchflow_core::eval::metrics::compute(truth, &est);
-            let mean = truth.iter().sum::<f64>() / truth.len() as f64;
-            let sd = (truth.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
             let r = m.r.unwrap_or(f64::NAN);
-            let mark = if sd >= 0.5 { loaded.push(r); "*" } else { " " };
+            let mark = if carries_load(truth) { loaded.push(r); "*" } else { " " };
             print!(" j{}{mark} R {r:>6.3} RMSE {:>6.3} |", j + 1, m.rmse);
         }
         let mean_r = if loaded.is_empty() { f64::NAN } else { loaded.iter().sum::<f64>() / loaded.len() as f64 };

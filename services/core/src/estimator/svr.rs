@@ -1,6 +1,7 @@
 //! `svr`: papers/000's learned estimator. Per joint, an ε-SVR with an RBF kernel maps
 //! (position error, previous position error, joint velocity) to τ_ext, where the position
-//! error is commanded − measured position (eq. 14) and the velocity the one the dynamics
+//! error is commanded − measured position (eq. 14) and the previous error is carried as
+//! the increment e_k − e_{k−1} (see `learn::svr::FEATURES`) and the velocity the one the dynamics
 //! stage passes on (eq. 15: the drive's finite difference unless `--qd-cutoff` filters it).
 //! No dynamic model enters: the regression learns how the arm's position controller
 //! yields to an external load. The model comes from `wrenchflow train svr`
@@ -31,13 +32,13 @@ impl Features {
     pub fn reset(&mut self) {
         self.started = false;
     }
-    /// Writes [e_k, e_{k−1}, q̇_k] of each joint into `out`. On the first sample the
-    /// previous error is the current one (no earlier sample; a 0 would be a fake jump).
+    /// Writes [e_k, e_k − e_{k−1}, q̇_k] of each joint into `out`. On the first sample the
+    /// increment is 0 (no earlier sample; a previous error of 0 would be a fake jump).
     pub fn step(&mut self, q_cmd: &[f64], q: &[f64], qd: &[f64], out: &mut [[f64; D]]) {
         for j in 0..self.prev_e.len() {
             let e = q_cmd[j] - q[j];
             let prev = if self.started { self.prev_e[j] } else { e };
-            out[j] = [e, prev, qd[j]];
+            out[j] = [e, e - prev, qd[j]];
             self.prev_e[j] = e;
         }
         self.started = true;

@@ -268,10 +268,16 @@ pub fn default_epsilon(y: &[f64]) -> f64 {
 
 /// Name and version of the model file format.
 pub const MODEL_FORMAT: &str = "wrenchflow-svr";
-pub const MODEL_VERSION: u32 = 1;
+/// Version 2: the second input is the increment e_k − e_{k−1}, not e_{k−1} (version 1).
+pub const MODEL_VERSION: u32 = 2;
 
-/// The inputs of every joint's regression, in order (papers/000, §2.1).
-pub const FEATURES: [&str; 3] = ["position_error", "previous_position_error", "velocity"];
+/// The inputs of every joint's regression, in order: papers/000's three (position error,
+/// previous position error, velocity, §2.1), with the previous error carried as the
+/// increment e_k − e_{k−1}. The same information (an invertible linear map of the paper's
+/// pair), but at 1 kHz e_k and e_{k−1} agree to ~10⁻³ of their range, so after
+/// standardisation the pair is one direction and an RBF kernel with γ ≤ 1 cannot see
+/// their difference; standardising the increment on its own scale makes it visible.
+pub const FEATURES: [&str; 3] = ["position_error", "position_error_increment", "velocity"];
 
 /// One joint's trained regression: the RBF expansion on standardised inputs, and the
 /// scaling that maps it back: τ_ext = y_mean + y_std · f((x − x_mean) / x_std).
