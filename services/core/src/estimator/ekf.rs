@@ -215,7 +215,6 @@ pub struct Ekf {
     /// x = [q; q̇; h].
     x: Vec<f64>,
     p: DMatrix<f64>,
-    f: DMatrix<f64>,
     fp: DMatrix<f64>,
     started: bool,
     prev_t: f64,
@@ -273,7 +272,6 @@ impl Ekf {
             max_dt: 10.0 / sample_hz,
             x: vec![0.0; m],
             p: z(m, m),
-            f: z(m, m),
             fp: z(m, m),
             started: false,
             prev_t: 0.0,
@@ -436,25 +434,8 @@ impl Ekf {
             self.x[i] += dt * self.vtmp[i];
         }
 
-        // F = [[I, Δt A, Δt B], [0, A, B], [0, 0, I]].
-        self.f.fill(0.0);
-        for i in 0..n {
-            self.f[(i, i)] = 1.0;
-            for j in 0..n {
-                self.f[(i, n + j)] = dt * self.a[(i, j)];
-                self.f[(n + i, n + j)] = self.a[(i, j)];
-            }
-            for j in 0..6 {
-                self.f[(i, o + j)] = dt * self.b[(i, j)];
-                self.f[(n + i, o + j)] = self.b[(i, j)];
-            }
-        }
-        for i in 0..6 {
-            self.f[(o + i, o + i)] = 1.0;
-        }
-        // P = F P Fᵀ + Q.
-        mul_into(&mut self.fp, &self.f, &self.p);
-        mul_abt_into(&mut self.p, &self.fp, &self.f);
+        // P = F P Fᵀ + Q with F = [[I, Δt A, Δt B], [0, A, B], [0, 0, I]], by blocks.
+        propagate_covariance(&mut self.p, &mut self.fp, &self.a, &self.b, n, dt);
 
         // Q_q̇q̇ = Δt² M⁻¹ Σ_τ M⁻¹; the position gets Δt times the velocity's noise.
         for i in 0..n {
@@ -739,6 +720,52 @@ fn mul_abt_into(c: &mut DMatrix<f64>, a: &DMatrix<f64>, b: &DMatrix<f64>) {
     }
 }
 
+/// P ← F P Fᵀ for F = [[I, Δt A, Δt B], [0, A, B], [0, 0, I]] (blocks q, q̇, h of sizes
+/// n, n, 6), without forming F: only the velocity rows G = [A B] are a real product, the
+/// position rows are P's plus Δt times the velocity rows, the wrench rows are P's. Costs
+/// 2·m·n·(n + 6) multiply-adds against the dense 2·m³ (m = 2n + 6: 3640 vs 16000 for
+/// n = 7). `fp` is m×m scratch.
+fn propagate_covariance(p: &mut DMatrix<f64>, fp: &mut DMatrix<f64>, a: &DMatrix<f64>, b: &DMatrix<f64>, n: usize, dt: f64) {
+    let m = p.nrows();
+    let o = 2 * n;
+    // fp = F P, column by column.
+    for c in 0..m {
+        for i in 0..n {
+            let mut v = 0.0;
+            for j in 0..n {
+                v += a[(i, j)] * p[(n + j, c)];
+            }
+            for k in 0..6 {
+                v += b[(i, k)] * p[(o + k, c)];
+            }
+            fp[(n + i, c)] = v;
+            fp[(i, c)] = p[(i, c)] + dt * v;
+        }
+        for k in 0..6 {
+            fp[(o + k, c)] = p[(o + k, c)];
+        }
+    }
+    // p = fp Fᵀ, by columns of the result: column s of fp Fᵀ is fp times row s of F.
+    for i in 0..n {
+        for r in 0..m {
+            let mut v = 0.0;
+            for j in 0..n {
+                v += fp[(r, n + j)] * a[(i, j)];
+            }
+            for k in 0..6 {
+                v += fp[(r, o + k)] * b[(i, k)];
+            }
+            p[(r, n + i)] = v;
+            p[(r, i)] = fp[(r, i)] + dt * v;
+        }
+    }
+    for k in 0..6 {
+        for r in 0..m {
+            p[(r, o + k)] = fp[(r, o + k)];
+        }
+    }
+}
+
 /// Leaves `m` positive definite and `chol` its Cholesky factor. An identified model can
 /// be non-physical (the NTNU UR5 parameters give M an eigenvalue of ≈ −0.005 kg·m² at
 /// some poses): then the smallest diagonal shift, growing ×4 from 1e-6·tr(M)/n, that
@@ -785,6 +812,35 @@ mod tests {
         }
         let mut not_pd = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
         assert!(!cholesky_in_place(&mut not_pd));
+    }
+
+    #[test]
+    fn block_covariance_propagation_matches_the_dense_product() {
+        let (n, dt) = (3usize, 1e-3);
+        let m = 2 * n + 6;
+        let a = DMatrix::from_fn(n, n, |i, j| if i == j { 1.0 } else { 0.01 * (i as f64 - 2.0 * j as f64) });
+        let b = DMatrix::from_fn(n, 6, |i, j| 1e-3 * (i as f64 + 0.5 * j as f64 - 1.0));
+        let l = DMatrix::from_fn(m, m, |i, j| ((i * 7 + j * 3) % 11) as f64 * 0.1 - 0.4);
+        let p0 = &l * l.transpose() + DMatrix::identity(m, m);
+        let mut f = DMatrix::zeros(m, m);
+        for i in 0..n {
+            f[(i, i)] = 1.0;
+            for j in 0..n {
+                f[(i, n + j)] = dt * a[(i, j)];
+                f[(n + i, n + j)] = a[(i, j)];
+            }
+            for j in 0..6 {
+                f[(i, 2 * n + j)] = dt * b[(i, j)];
+                f[(n + i, 2 * n + j)] = b[(i, j)];
+            }
+        }
+        for i in 0..6 {
+            f[(2 * n + i, 2 * n + i)] = 1.0;
+        }
+        let dense = &f * &p0 * f.transpose();
+        let (mut p, mut fp) = (p0.clone(), DMatrix::zeros(m, m));
+        propagate_covariance(&mut p, &mut fp, &a, &b, n, dt);
+        assert!((&p - &dense).abs().max() < 1e-12 * dense.abs().max(), "{}", (&p - &dense).abs().max());
     }
 
     #[test]
