@@ -5,13 +5,16 @@
 //! |F| RMSE, the worst joint's τ_ext RMSE, detection delay and false alarms.
 //!
 //! Run: `cargo run -p wrenchflow-core --example estimate_eval -- (URDF|ROBOT) TOOL_FRAME ESTIMATOR
-//! INPUT.csv [CALIBRATION.toml] [--params P] [--cutoff HZ] [--from T] [--to T] [-o EST.csv]`
+//! INPUT.csv [CALIBRATION.toml] [--calibrate-from FREE.csv] [--params P] [--cutoff HZ] [--from T] [--to T] [-o EST.csv]`
+//!
+//! `--calibrate-from FREE.csv` runs `wrenchflow calibrate`'s routine (defaults) on that
+//! free-motion recording through the same dynamics stage and uses the result (`ckf`, `akf`).
 
 use std::path::PathBuf;
 
 use wrenchflow_core::drive::{DriveSource, ReplayOptions, ReplaySource};
 use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, EstimatorParams};
+use wrenchflow_core::estimator::{self, kalman_calibration, EstimatorParams};
 use wrenchflow_core::eval::{self, EvalOptions};
 use wrenchflow_core::mapping::DampingConfig;
 use wrenchflow_core::model::Robot;
@@ -24,6 +27,7 @@ fn main() -> Result<(), String> {
     let mut out: Option<PathBuf> = None;
     let mut params_file: Option<String> = None;
     let mut cutoff: Option<f64> = None;
+    let mut calibrate_from: Option<PathBuf> = None;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         let mut val = |name: &str| it.next().ok_or(format!("{name} needs a value"));
@@ -32,6 +36,7 @@ fn main() -> Result<(), String> {
             "--to" => opts.to = Some(val("--to")?.parse().map_err(|e| format!("--to: {e}"))?),
             "-o" => out = Some(val("-o")?.into()),
             "--params" => params_file = Some(val("--params")?),
+            "--calibrate-from" => calibrate_from = Some(val("--calibrate-from")?.into()),
             "--cutoff" => cutoff = Some(val("--cutoff")?.parse().map_err(|e| format!("--cutoff: {e}"))?),
             _ => pos.push(a),
         }
@@ -55,10 +60,22 @@ fn main() -> Result<(), String> {
         expected_joints: Some(n),
         robot: Some("robot".into()),
     };
-    let mut source = ReplaySource::open(&input, ropts).map_err(|e| e.to_string())?;
+    let mut source = ReplaySource::open(&input, ropts.clone()).map_err(|e| e.to_string())?;
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
     let mut params = EstimatorParams::for_rate(rate);
     params.calibration = pos.get(4).map(PathBuf::from);
+    if let Some(free) = &calibrate_from {
+        let open = |p: &std::path::Path| -> Result<_, String> {
+            let src = ReplaySource::open(p, ropts.clone()).map_err(|e| e.to_string())?;
+            let stage = wrenchflow_core::dynamics::ModelStage::new(Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(rate))?;
+            Ok((stage, Box::new(src) as Box<dyn DriveSource>))
+        };
+        let opts = kalman_calibration::CalibrateOptions::for_rate(rate);
+        let report = kalman_calibration::calibrate_files(std::slice::from_ref(free), open, &opts)?;
+        let path = std::env::temp_dir().join(format!("estimate_eval-{}.calib.toml", std::process::id()));
+        report.calibration.save(&path, "# estimate_eval --calibrate-from\n")?;
+        params.calibration = Some(path);
+    }
     if let Some(c) = cutoff {
         params.cutoff_hz = c;
     }
