@@ -80,6 +80,12 @@ fn main() -> Result<(), String> {
         params.cutoff_hz = c;
     }
     let est = estimator::build(algo, n, &params)?;
+    if calibrate_from.is_some() {
+        // Read by `build`; the temporary file is not needed past it.
+        if let Some(p) = &params.calibration {
+            std::fs::remove_file(p).ok();
+        }
+    }
     let mut pipeline = Pipeline::new(
         "robot",
         Box::new(RigidBodyDynamics::new(&robot)),
