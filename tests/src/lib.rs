@@ -33,6 +33,16 @@ pub fn bin(name: &str) -> PathBuf {
         let profile = dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
         let mut cmd = Command::new(env!("CARGO"));
         cmd.current_dir(workspace_root()).args(["build", "--bins", "--workspace"]);
+        // Cargo runs this test with the test crate's own CARGO_MANIFEST_DIR, CARGO_PKG_*,
+        // ... in its environment. ring's build script declares rerun-if-env-changed on
+        // exactly those, so an inner build that inherits them reruns it and recompiles
+        // ring → rustls → quinn → zenoh and every stage (≈7 min), and the next
+        // `cargo test` from a shell (where they are unset) does it all again.
+        for (k, _) in std::env::vars_os() {
+            if k.to_str().is_some_and(cargo_set_for_this_crate) {
+                cmd.env_remove(&k);
+            }
+        }
         if profile == "release" {
             cmd.arg("--release");
         }
@@ -41,6 +51,14 @@ pub fn bin(name: &str) -> PathBuf {
     });
     assert!(path.exists(), "binary {} not found", path.display());
     path
+}
+
+/// The variables Cargo sets for compiling or running one crate (not its configuration
+/// such as CARGO_HOME, CARGO_TARGET_DIR or CARGO_BUILD_*, which the inner build needs).
+fn cargo_set_for_this_crate(name: &str) -> bool {
+    const PREFIXES: [&str; 6] = ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_CFG_", "CARGO_FEATURE_", "CARGO_BIN_EXE_", "DEP_"];
+    const NAMES: [&str; 6] = ["CARGO_CRATE_NAME", "CARGO_BIN_NAME", "CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "CARGO_RUSTC_CURRENT_DIR", "OUT_DIR"];
+    PREFIXES.iter().any(|p| name.starts_with(p)) || NAMES.contains(&name)
 }
 
 /// A block of loopback TCP ports unique to this process and test, so tests can run in
