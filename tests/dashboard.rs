@@ -4,7 +4,7 @@
 //! the server's ~30 Hz), truth is plotted next to the estimate, both estimators are
 //! listed, and the swap buttons swap — the page shows the mapper's reply and the new
 //! active estimator, and the mapper's wrench stream carries it with no seq missing or
-//! repeated. Saves a screenshot (target/tmp/dashboard.png, and $WRENCHFLOW_SCREENSHOT).
+//! repeated. Saves a screenshot (target/tmp/dashboard.png, and $WRENCHFLOW_SCREENSHOT; docs/dashboard.png is one).
 //!
 //! Before the mapper answers swap queries (the swap issue), a stand-in queryable answers
 //! instead and only the page's handling of the reply is checked; the test says so loudly.
@@ -22,9 +22,10 @@ fn num(v: &Value) -> f64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "not yet passing: after the merge with the live-swap mapper the graph it starts takes a protective stop (stage lost / stale wrench) before the page shows the swap; run with --ignored while fixing"]
 async fn dashboard_in_headless_chromium_plots_and_swaps() {
-    let _ = chromium_path(); // fail first, and clearly, without a browser
+    // Fails first, and clearly, without a browser. Started before the graph, so that
+    // chromium's own start-up does not starve the 1 kHz graph on a 2-core machine.
+    let mut b = Browser::launch_blank().await;
     let p = ports(14);
     let wire = "ur5dash";
     let spec = sim_graph_spec(wire, p[0], 90.0);
@@ -53,7 +54,7 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     assert!(js.contains("WebSocket"), "the script is served");
 
     let url = format!("http://{http}/");
-    let mut b = Browser::launch(&url).await;
+    b.navigate(&url).await;
     let long = Duration::from_secs(30);
     b.wait_for("document.getElementById('robot').textContent", long, |v| v == wire).await;
     // Plots update: counters grow between two looks, frames come at ~30 Hz.

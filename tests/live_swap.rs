@@ -330,6 +330,11 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
     let after = wrench.lock().unwrap()[n_before..].iter().filter(|r| r.t_ns > t_kill + 20_000_000).count();
     assert_eq!(after, 0, "no active stream once no estimator is left");
 
+    // Raw values, one line each, for pooling over repeated runs.
+    let raw = |v: &[f64]| v.iter().map(|x| format!("{x:.3}")).collect::<Vec<_>>().join(" ");
+    println!("raw swap_ms: {}", raw(&swap_ms));
+    println!("raw failover_ms: {}", raw(&fo_ms));
+    println!("raw inter_arrival_ms: {}", raw(&arrivals));
     let status = mapper_status(&hub).await.expect("mapper status");
     println!("mapper status: {}", status.detail);
     println!(

@@ -12,7 +12,6 @@ use wrenchflow_integration::monitoring::*;
 use wrenchflow_integration::*;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "not yet passing: after the merge with the live-swap mapper the graph it starts takes a stale-wrench protective stop (wrench silent 50 ms) within the first 0.5 s; run with --ignored while fixing"]
 async fn monitor_json_and_text_view_on_the_live_graph() {
     let p = ports(12);
     let wire = "ur5mon";

@@ -116,6 +116,15 @@ impl Browser {
     /// Starts chromium on `url` and attaches to its page. Flags: no sandbox (root in CI),
     /// no GPU, and no background networking (this machine's network is closed).
     pub async fn launch(url: &str) -> Browser {
+        let mut b = Browser::launch_blank().await;
+        b.navigate(url).await;
+        b
+    }
+
+    /// Starts chromium on a blank page: its start-up burst (several processes on this
+    /// 2-core machine) is then over before a graph runs beside it.
+    pub async fn launch_blank() -> Browser {
+        let url = "about:blank";
         let profile = std::env::temp_dir().join(format!("wf-chromium-{}-{}", std::process::id(), crate::ports(1)[0]));
         let _ = std::fs::remove_dir_all(&profile);
         std::fs::create_dir_all(&profile).unwrap();
@@ -161,12 +170,28 @@ impl Browser {
         let (ws, _) = tokio_tungstenite::connect_async(page_ws.as_str()).await.expect("connecting to the page's DevTools socket");
         let mut b = Browser { child, _profile: profile, ws, next_id: 0 };
         b.call("Runtime.enable", json!({})).await;
-        b.call("Page.navigate", json!({ "url": url })).await;
         b
+    }
+
+    /// Loads `url` in the page and waits until it has loaded.
+    pub async fn navigate(&mut self, url: &str) {
+        let b = self;
+        b.call("Page.navigate", json!({ "url": url })).await;
+        // Evaluating before the navigation has committed would run on the previous
+        // (blank) document: wait until the page itself has loaded.
+        let want = url.to_string();
+        b.wait_for("location.href + ' ' + document.readyState", Duration::from_secs(30), |v| v.as_str() == Some(&format!("{want} complete")))
+            .await;
     }
 
     /// Sends one command and waits for its result (events in between are skipped).
     pub async fn call(&mut self, method: &str, params: Value) -> Value {
+        self.try_call(method, params).await.unwrap_or_else(|e| panic!("DevTools {method}: {e}"))
+    }
+
+    /// As `call`, a protocol error (e.g. "execution context destroyed" mid-navigation)
+    /// returned instead of panicking.
+    pub async fn try_call(&mut self, method: &str, params: Value) -> Result<Value, String> {
         self.next_id += 1;
         let id = self.next_id;
         let msg = json!({ "id": id, "method": method, "params": params }).to_string();
@@ -181,32 +206,47 @@ impl Browser {
             let v: Value = serde_json::from_str(t.as_str()).expect("DevTools JSON");
             if v.get("id").and_then(Value::as_u64) == Some(id) {
                 if let Some(e) = v.get("error") {
-                    panic!("DevTools {method}: {e}");
+                    return Err(e.to_string());
                 }
-                return v["result"].clone();
+                return Ok(v["result"].clone());
             }
         }
     }
 
     /// Evaluates a JavaScript expression in the page and returns its value.
     pub async fn eval(&mut self, expr: &str) -> Value {
-        let r = self.call("Runtime.evaluate", json!({ "expression": expr, "returnByValue": true })).await;
-        if let Some(e) = r.get("exceptionDetails") {
-            panic!("page threw on {expr:?}: {e}");
-        }
-        r["result"].get("value").cloned().unwrap_or(Value::Null)
+        self.try_eval(expr).await.unwrap_or_else(|e| panic!("{e}"))
     }
 
-    /// Polls `expr` until `pred` holds on its value.
+    /// As `eval`, a thrown exception or a protocol error returned as the error.
+    pub async fn try_eval(&mut self, expr: &str) -> Result<Value, String> {
+        let r = self
+            .try_call("Runtime.evaluate", json!({ "expression": expr, "returnByValue": true }))
+            .await
+            .map_err(|e| format!("DevTools Runtime.evaluate of {expr:?}: {e}"))?;
+        if let Some(e) = r.get("exceptionDetails") {
+            let what = e["exception"]["description"].as_str().map(str::to_string).unwrap_or_else(|| e.to_string());
+            return Err(format!("page threw on {expr:?}: {what}"));
+        }
+        Ok(r["result"].get("value").cloned().unwrap_or(Value::Null))
+    }
+
+    /// Polls `expr` until `pred` holds on its value; an expression that throws (the page
+    /// not built yet) is polled again, and its last error is reported on timeout.
     pub async fn wait_for(&mut self, expr: &str, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Value {
         let deadline = Instant::now() + timeout;
         loop {
-            let v = self.eval(expr).await;
-            if pred(&v) {
-                return v;
+            let v = self.try_eval(expr).await;
+            if let Ok(v) = &v {
+                if pred(v) {
+                    return v.clone();
+                }
             }
             if Instant::now() > deadline {
-                panic!("page: {expr} = {v} did not reach the expected value within {timeout:?}");
+                match v {
+                    Ok(v) => panic!("page: {expr} = {v} did not reach the expected value within {timeout:?}"),
+                    Err(e) => panic!("page: {e}, still after {timeout:?}"),
+                }
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }

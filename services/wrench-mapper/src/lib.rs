@@ -15,6 +15,7 @@ use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Q
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::mapping::{wrench_sample, DampingConfig};
 use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, SwitchKind};
+use wrenchflow_core::safety::MonitorConfig;
 use wrenchflow_core::seq::{SeqCheck, SeqTracker};
 use wrenchflow_core::time::now_ns;
 use zenoh::sample::SampleKind;
@@ -38,15 +39,19 @@ pub struct MapperArgs {
     #[arg(long, value_name = "ID", value_delimiter = ',')]
     pub standby: Vec<String>,
     /// The active estimator misses its deadline when others delivered this many samples
-    /// from the awaited seq on without it.
-    /// Default 50 (50 ms at 1 kHz, the safety monitor's staleness deadline): on a loaded
-    /// non-RT host two instances drift 5+ samples apart without failing (measured: 5
-    /// spurious fail-overs within 1 s with 5 samples / 10 ms); a dead one is caught at
-    /// once by its liveliness token anyway.
-    #[arg(long, value_name = "N", default_value_t = 50)]
+    /// from the awaited seq on without it. Default: `DEADLINE_FRACTION` of the safety
+    /// monitor's staleness deadline in 1 kHz periods (20 of 50). While the active one is
+    /// late the active stream waits for it, so this bounds how long the stream is held
+    /// back before the standby takes over: it must stay well below the monitor's
+    /// `--deadline-ms`, or the monitor stops the arm before the fail-over can help.
+    /// (On a loaded non-RT host two instances drift 5+ samples apart without failing —
+    /// measured: 5 spurious fail-overs within 1 s with 5 samples / 10 ms; a dead one is
+    /// caught at once by its liveliness token anyway.)
+    #[arg(long, value_name = "N", default_value_t = default_deadline_samples())]
     pub deadline_samples: u64,
     /// ... or when it has not delivered a seq this long after another instance did, ms.
-    #[arg(long, value_name = "MS", default_value_t = 50.0)]
+    /// Default: `DEADLINE_FRACTION` of the safety monitor's default deadline (20 of 50 ms).
+    #[arg(long, value_name = "MS", default_value_t = default_deadline_ms())]
     pub deadline_ms: f64,
     /// A swap / fail-over target must have delivered a sample within this long, ms.
     #[arg(long, value_name = "MS", default_value_t = 50.0)]
@@ -65,6 +70,21 @@ pub struct MapperArgs {
     pub id: String,
 }
 
+/// The mapper's fail-over deadline as a share of the safety monitor's staleness deadline:
+/// a late active estimator holds the active stream back at most this share of what the
+/// monitor tolerates, leaving the rest for the standby's samples to reach it.
+pub const DEADLINE_FRACTION: f64 = 0.4;
+
+/// `DEADLINE_FRACTION` of the safety monitor's default staleness deadline, ms.
+pub fn default_deadline_ms() -> f64 {
+    (DEADLINE_FRACTION * MonitorConfig::default().deadline_s * 1e3).round()
+}
+
+/// The same in periods of a 1 kHz graph.
+pub fn default_deadline_samples() -> u64 {
+    default_deadline_ms().max(1.0) as u64
+}
+
 impl Default for MapperArgs {
     fn default() -> Self {
         let d = DampingConfig::default();
@@ -72,8 +92,8 @@ impl Default for MapperArgs {
         MapperArgs {
             active: s.active,
             standby: Vec::new(),
-            deadline_samples: 50,
-            deadline_ms: 50.0,
+            deadline_samples: default_deadline_samples(),
+            deadline_ms: default_deadline_ms(),
             fresh_ms: s.fresh_s * 1e3,
             fault_hold_ms: s.fault_hold_s * 1e3,
             damping_epsilon: d.epsilon,

@@ -21,7 +21,9 @@
 //! - not lagging: its last seq is within `deadline_samples` of the newest seq seen.
 //!
 //! Deadline of the active instance: it must deliver seq N within `deadline_samples`
-//! samples or `deadline_s` seconds of another instance delivering N. (Both criteria are
+//! samples or `deadline_s` seconds of another instance delivering N; meanwhile the
+//! active stream waits, so both bounds are kept well below the safety monitor's
+//! staleness deadline (the shell's defaults: 0.4 of it). (Both criteria are
 //! relative to another instance: when every instance is silent the source or the model
 //! stage is the problem, which no fail-over fixes; the safety monitor's staleness rule
 //! stops the arm then.) A late active with no healthy standby stays active (its late
