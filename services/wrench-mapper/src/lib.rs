@@ -468,3 +468,28 @@ async fn on_sample(
     status.sample_out();
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A late active estimator holds the active stream back until the fail-over: the
+    /// default bounds leave the safety monitor's staleness deadline most of its margin.
+    #[test]
+    fn default_fail_over_deadline_is_well_inside_the_safety_deadline() {
+        let safety_ms = MonitorConfig::default().deadline_s * 1e3;
+        let a = MapperArgs::default();
+        assert_eq!((a.deadline_ms, a.deadline_samples), (20.0, 20));
+        assert!(a.deadline_ms <= 0.5 * safety_ms, "{} ms vs the monitor's {safety_ms} ms", a.deadline_ms);
+        // At 1 kHz the sample bound is the same time.
+        assert!(a.deadline_samples as f64 <= 0.5 * safety_ms);
+        // The binary's flags give the same defaults.
+        let cli = <MapperArgs as clap::FromArgMatches>::from_arg_matches(
+            &<MapperArgs as clap::Args>::augment_args(clap::Command::new("m")).get_matches_from(["m"]),
+        )
+        .unwrap();
+        assert_eq!(cli, a);
+        let c = a.config("ur5").unwrap();
+        assert_eq!((c.selector.deadline_s, c.selector.deadline_samples), (0.020, 20));
+    }
+}
