@@ -5,6 +5,20 @@
 //! with λ raised smoothly only near a singularity (Nakamura & Hanafusa 1986; Chiaverini
 //! 1997): λ² = (1 − (σ_min/ε)²) λ_max² when σ_min < ε, else 0. Working on the 6×6 matrix
 //! J Jᵀ keeps it fixed-size and allocation-free for any joint count.
+//!
+//! With a [`WrenchPrior`] the mapping is instead the MAP / weighted least-squares wrench
+//! under τ_ext = Jᵀ f + e, e ~ N(0, Σ_τ), f ~ N(0, Σ_f):
+//!
+//!   f = (J Σ_τ⁻¹ Jᵀ + Σ_f⁻¹)⁻¹ J Σ_τ⁻¹ τ_ext.
+//!
+//! It shrinks only the wrench directions whose joint-torque signature is small against
+//! the joints' own uncertainty (a nearly straight elbow, a wrist singularity), where the
+//! DLS would amplify a model error of a few N·m into tens of N; elsewhere, and as Σ_τ → 0,
+//! it is the plain least-squares solution. The matrix J Σ_τ⁻¹ Jᵀ + Σ_f⁻¹ is positive
+//! definite by construction, so no singularity damping is added on top. In
+//! [`wrench_sample_with`] Σ_τ is the prior's per-joint σ (the identification's residual)
+//! combined with the estimator's own `tau_ext_std` when it publishes one (the stiction
+//! dead-zone does: the friction's σ at rest).
 
 use nalgebra::{Matrix6, SymmetricEigen, Vector6};
 
@@ -36,8 +50,41 @@ pub struct MappedWrench {
     pub sigma_min: f64,
 }
 
+/// Gaussian prior of the MAP mapping: the per-joint 1-σ of τ_ext and of the wrench.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrenchPrior {
+    /// Per joint, N·m (> 0): how far τ_ext may be off when no external force acts.
+    pub tau_sigma: Vec<f64>,
+    /// Of each force component, N (> 0).
+    pub force_sigma: f64,
+    /// Of each moment component, N·m (> 0).
+    pub moment_sigma: f64,
+}
+
+impl WrenchPrior {
+    pub fn new(tau_sigma: Vec<f64>, force_sigma: f64, moment_sigma: f64) -> Result<Self, String> {
+        for (j, s) in tau_sigma.iter().enumerate() {
+            if !(s.is_finite() && *s > 0.0) {
+                return Err(format!("wrench prior: joint {} torque sigma = {s}: must be finite and > 0", j + 1));
+            }
+        }
+        for (what, s) in [("force", force_sigma), ("moment", moment_sigma)] {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(format!("wrench prior: {what} sigma = {s}: must be finite and > 0"));
+            }
+        }
+        Ok(WrenchPrior { tau_sigma, force_sigma, moment_sigma })
+    }
+}
+
 /// Maps τ_ext (n) to the tool wrench with J given 6×n row-major.
 pub fn wrench_from_tau(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig) -> MappedWrench {
+    wrench_from_tau_with(jacobian, tau_ext, config, None)
+}
+
+/// As [`wrench_from_tau`], by the MAP mapping of the module doc when `prior` is given (its
+/// `tau_sigma` must have one entry per joint; the diagnostics are J's all the same).
+pub fn wrench_from_tau_with(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig, prior: Option<&WrenchPrior>) -> MappedWrench {
     let n = tau_ext.len();
     debug_assert_eq!(jacobian.len(), 6 * n);
     let mut jjt = Matrix6::<f64>::zeros();
@@ -62,6 +109,32 @@ pub fn wrench_from_tau(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig
     }
     let sigma_min = s2_min.sqrt();
     let sigma_max = s2_max.sqrt();
+    if let Some(p) = prior {
+        debug_assert_eq!(p.tau_sigma.len(), n);
+        // A = J Σ_τ⁻¹ Jᵀ + Σ_f⁻¹, b = J Σ_τ⁻¹ τ.
+        let mut a = Matrix6::<f64>::zeros();
+        let mut b = Vector6::<f64>::zeros();
+        for r in 0..6 {
+            let row_r = &jacobian[r * n..(r + 1) * n];
+            b[r] = (0..n).map(|j| row_r[j] * tau_ext[j] / (p.tau_sigma[j] * p.tau_sigma[j])).sum();
+            for c in r..6 {
+                let row_c = &jacobian[c * n..(c + 1) * n];
+                let v: f64 = (0..n).map(|j| row_r[j] * row_c[j] / (p.tau_sigma[j] * p.tau_sigma[j])).sum();
+                a[(r, c)] = v;
+                a[(c, r)] = v;
+            }
+            let s = if r < 3 { p.force_sigma } else { p.moment_sigma };
+            a[(r, r)] += 1.0 / (s * s);
+        }
+        // PD by construction (Σ_f⁻¹ > 0); Cholesky fails only on non-finite input.
+        let f = a.cholesky().map(|c| c.solve(&b)).unwrap_or_else(Vector6::zeros);
+        return MappedWrench {
+            wrench: [f[0], f[1], f[2], f[3], f[4], f[5]],
+            condition_number: if sigma_min > 0.0 { sigma_max / sigma_min } else { f64::INFINITY },
+            damping: 0.0,
+            sigma_min,
+        };
+    }
     let lambda2 = if sigma_min < config.epsilon {
         (1.0 - (sigma_min / config.epsilon).powi(2)) * config.lambda_max * config.lambda_max
     } else {
@@ -135,6 +208,37 @@ mod tests {
         assert!(m.condition_number > 1e6);
         assert!(m.wrench.iter().all(|v| v.is_finite() && v.abs() < 1e4));
     }
+
+    #[test]
+    fn map_mapping_is_least_squares_for_small_torque_sigma_and_shrinks_unseen_directions() {
+        let n = 6;
+        let j = jac(n, 6);
+        let f = [10.0, -5.0, 20.0, 1.0, -0.5, 0.2];
+        let mut tau = vec![0.0; n];
+        tau_from_wrench(&j, &f, &mut tau);
+        let cfg = DampingConfig { epsilon: 1e-6, lambda_max: 0.01 };
+        // Σ_τ tiny against Σ_f: the exact solution.
+        let p = WrenchPrior::new(vec![1e-4; n], 50.0, 5.0).unwrap();
+        let m = wrench_from_tau_with(&j, &tau, &cfg, Some(&p));
+        for i in 0..6 {
+            assert!((m.wrench[i] - f[i]).abs() < 1e-4, "axis {i}: {} vs {}", m.wrench[i], f[i]);
+        }
+        // Near-singular J (row 6 ≈ row 4): a 1 N·m torque error the DLS maps to a huge
+        // wrench along the unseen direction; the MAP wrench stays within a few prior σ.
+        let mut js = j.clone();
+        for c in 0..n {
+            js[5 * n + c] = js[3 * n + c] + 1e-6 * (c as f64 + 1.0);
+        }
+        let e = vec![1.0; n];
+        let plain = wrench_from_tau(&js, &e, &cfg);
+        let p = WrenchPrior::new(vec![1.0; n], 30.0, 3.0).unwrap();
+        let map = wrench_from_tau_with(&js, &e, &cfg, Some(&p));
+        let norm = |w: &[f64; 6]| w.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!(norm(&plain.wrench) > 1e4, "{:?}", plain.wrench);
+        assert!(norm(&map.wrench) < 3.0 * 30.0, "{:?}", map.wrench);
+        assert!(WrenchPrior::new(vec![0.0], 1.0, 1.0).is_err());
+        assert!(WrenchPrior::new(vec![1.0], f64::NAN, 1.0).is_err());
+    }
 }
 
 /// Builds the Wrench sample of an ExternalTorque: the mapped wrench, or the estimator's
@@ -145,14 +249,42 @@ pub fn wrench_sample(
     active: bool,
     config: &DampingConfig,
 ) -> Result<crate::msg::Wrench, String> {
+    wrench_sample_with(ext, active, config, None)
+}
+
+/// As [`wrench_sample`], mapped with `prior` (see [`wrench_from_tau_with`]) when given.
+pub fn wrench_sample_with(
+    ext: &crate::msg::ExternalTorque,
+    active: bool,
+    config: &DampingConfig,
+    prior: Option<&WrenchPrior>,
+) -> Result<crate::msg::Wrench, String> {
     let n = ext.tau_ext.len();
     if n == 0 {
         return Err("ExternalTorque without tau_ext".into());
     }
+    if let Some(p) = prior {
+        if p.tau_sigma.len() != n {
+            return Err(format!("wrench prior has {} torque sigmas, ExternalTorque {n} joints", p.tau_sigma.len()));
+        }
+    }
     crate::msg::check_len("jacobian", &ext.jacobian, 6 * n)?;
     crate::msg::check_finite("jacobian", &ext.jacobian)?;
     crate::msg::check_finite("tau_ext", &ext.tau_ext)?;
-    let mapped = wrench_from_tau(&ext.jacobian, &ext.tau_ext, config);
+    // Σ_τ: the model's σ and, where the estimator states one, its own (independent) σ.
+    let combined;
+    let prior = match prior {
+        Some(p) if ext.tau_ext_std.len() == n => {
+            crate::msg::check_finite("tau_ext_std", &ext.tau_ext_std)?;
+            combined = WrenchPrior {
+                tau_sigma: p.tau_sigma.iter().zip(&ext.tau_ext_std).map(|(a, b)| (a * a + b * b).sqrt()).collect(),
+                ..p.clone()
+            };
+            Some(&combined)
+        }
+        other => other,
+    };
+    let mapped = wrench_from_tau_with(&ext.jacobian, &ext.tau_ext, config, prior);
     let wrench = if ext.has_wrench {
         crate::msg::check_len("wrench", &ext.wrench, 6)?;
         crate::msg::check_finite("wrench", &ext.wrench)?;

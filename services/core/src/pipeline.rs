@@ -44,6 +44,7 @@ pub struct Pipeline {
     estimator_id: String,
     out: EstimatorOutput,
     damping: DampingConfig,
+    prior: Option<mapping::WrenchPrior>,
     detector: CollisionDetector,
 }
 
@@ -68,8 +69,21 @@ impl Pipeline {
             estimator_id: estimator_id.to_string(),
             out: EstimatorOutput::new(n),
             damping,
+            prior: None,
             detector: CollisionDetector::new(rule),
         })
+    }
+
+    /// Maps τ_ext by the MAP mapping with `prior` (see `mapping`) instead of the DLS.
+    pub fn with_wrench_prior(mut self, prior: Option<mapping::WrenchPrior>) -> Result<Self, String> {
+        if let Some(p) = &prior {
+            let n = self.estimator.n_joints();
+            if p.tau_sigma.len() != n {
+                return Err(format!("wrench prior has {} torque sigmas, the estimator {n} joints", p.tau_sigma.len()));
+            }
+        }
+        self.prior = prior;
+        Ok(self)
     }
 
     /// Steps one drive sample with sequence number `seq`. `Err` when a stage rejected it;
@@ -81,7 +95,7 @@ impl Pipeline {
         let ms = self.stage.to_model_sample(js);
         let ext = estimator::step_model_sample(self.estimator.as_mut(), &self.estimator_id, &ms, &mut self.out)
             .map_err(|e| format!("seq {seq}: {e}"))?;
-        let w = mapping::wrench_sample(&ext, true, &self.damping).map_err(|e| format!("seq {seq}: {e}"))?;
+        let w = mapping::wrench_sample_with(&ext, true, &self.damping, self.prior.as_ref()).map_err(|e| format!("seq {seq}: {e}"))?;
         let row = EstimateRow::from_wrench(&w, &mut self.detector)?;
         Ok((ext, w, row))
     }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use wrenchflow_core::drive::replay::{ReplayOptions, ReplaySource};
 use wrenchflow_core::drive::DriveSource;
-use wrenchflow_core::mapping::DampingConfig;
+use wrenchflow_core::mapping::{DampingConfig, WrenchPrior};
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
 use wrenchflow_core::safety::CollisionRule;
@@ -50,9 +50,31 @@ pub struct PipelineArgs {
     /// friction (0: off) [default: 1/√3, the friction's 1-σ if uniform over ±F_c].
     #[arg(long)]
     pub stiction_band: Option<f64>,
+    /// Map τ_ext to the wrench by MAP / weighted least squares with this prior 1-σ of the
+    /// force (N) and the moment (N·m), Σ_τ the per-joint residual σ that `identify` stored
+    /// in `--params` (`residual_sigma`); `off` or absent: the damped pseudo-inverse.
+    #[arg(long, value_name = "F,M")]
+    pub wrench_prior: Option<String>,
 }
 
 impl PipelineArgs {
+    /// The `--wrench-prior` of `robot`, if on.
+    pub fn wrench_prior(&self, robot: &Robot) -> anyhow::Result<Option<WrenchPrior>> {
+        let Some(spec) = self.wrench_prior.as_deref() else { return Ok(None) };
+        if spec.trim() == "off" {
+            return Ok(None);
+        }
+        let v: Vec<f64> = spec
+            .split(',')
+            .map(|x| x.trim().parse::<f64>().map_err(|e| anyhow::anyhow!("--wrench-prior `{spec}`: `{x}`: {e}")))
+            .collect::<anyhow::Result<_>>()?;
+        let [force, moment] = v[..] else { anyhow::bail!("--wrench-prior `{spec}`: want F,M (force N, moment N·m) or off") };
+        let sigma: Option<Vec<f64>> = robot.config.joints.iter().map(|j| j.torque_sigma).collect();
+        let Some(sigma) = sigma else {
+            anyhow::bail!("--wrench-prior: robot `{}` has no per-joint torque sigma (use --params from `wrenchflow identify`, which stores residual_sigma)", robot.source)
+        };
+        Ok(Some(WrenchPrior::new(sigma, force, moment).map_err(|e| anyhow::anyhow!("--wrench-prior: {e}"))?))
+    }
     pub fn dynamics_args(&self, rate: f64) -> DynamicsArgs {
         let mut d = DynamicsArgs { rate, qd_cutoff: self.qd_cutoff, qdd_cutoff: self.qdd_cutoff, ..DynamicsArgs::default() };
         if let Some(m) = &self.dynamics {
@@ -158,6 +180,7 @@ pub fn estimate_with(
     let dynamics = args.dynamics_args(rate);
     let (_, model) = dynamics.build(robot, wire_name)?;
     let est_args = args.estimator_args(rate);
+    let prior = args.wrench_prior(robot)?;
     let est = wrap(est_args.build_for(robot)?, source.len());
     let mut pipeline = Pipeline::new(
         wire_name,
@@ -168,6 +191,7 @@ pub fn estimate_with(
         DampingConfig::default(),
         CollisionRule::default(),
     )
+    .and_then(|p| p.with_wrench_prior(prior))
     .map_err(|e| anyhow::anyhow!(e))?;
     let (rows, rejected) = pipeline.run(&mut source).map_err(|e| anyhow::anyhow!(e))?;
     Ok(EstimateOutcome { rows, rejected, n: robot.model.nv })

@@ -31,6 +31,10 @@
 //! it holds, and is reported as zero there; larger pushes are reported less that margin.
 //! A joint without friction (F_c = 0, e.g. the simulated arms) passes through unchanged.
 //!
+//! It also publishes the friction's uncertainty as `tau_ext_std`: √(σ_inner² + σ_s²),
+//! σ_s = (F_c⁺ + F_c⁻)/2 / √3 · w(q̇) (uniform over the band, whatever `fraction` is), so the
+//! MAP wrench mapping (`mapping::WrenchPrior`) trusts a joint at rest less than a sliding one.
+//!
 //! The dead-zone acts on the published τ_ext only (the wrapped observer's state is not
 //! touched, so it stays exact); a wrapped estimator's direct wrench, if any, is dropped so
 //! the mapper maps the dead-zoned τ_ext. Allocation-free per step.
@@ -49,6 +53,11 @@ pub struct StictionDeadband {
     /// fraction · F_c⁻.
     band_neg: Vec<f64>,
     velocity_scale: Vec<f64>,
+    /// (F_c⁺ + F_c⁻)/2 / √3: the 1-σ of a friction uniform over the band, at rest.
+    rest_std: Vec<f64>,
+    /// Whether the inner estimator published its own tau_ext_std on the last step.
+    inner_has_std: bool,
+    spare: Vec<f64>,
 }
 
 impl StictionDeadband {
@@ -69,6 +78,9 @@ impl StictionDeadband {
             band_pos: friction.iter().map(|f| fraction * f.coulomb_pos).collect(),
             band_neg: friction.iter().map(|f| fraction * f.coulomb_neg).collect(),
             velocity_scale: friction.iter().map(|f| f.velocity_scale).collect(),
+            rest_std: friction.iter().map(|f| 0.5 * (f.coulomb_pos + f.coulomb_neg) * DEFAULT_FRACTION).collect(),
+            inner_has_std: false,
+            spare: Vec::with_capacity(n),
         })
     }
 
@@ -120,11 +132,30 @@ impl Estimator for StictionDeadband {
         self.inner.check_input(input)
     }
     fn step(&mut self, input: &EstimatorInput<'_>, out: &mut EstimatorOutput) {
+        // When the inner estimator publishes no std, the buffer is ours: keep it across its
+        // step (it would drop it) so the step stays allocation-free and starts from zero.
+        if !self.inner_has_std {
+            if let Some(v) = out.tau_ext_std.take() {
+                self.spare = v;
+            }
+        }
         self.inner.step(input, out);
-        for j in 0..out.tau_ext.len() {
+        let n = out.tau_ext.len();
+        self.inner_has_std = out.tau_ext_std.as_ref().is_some_and(|v| v.len() == n);
+        if !self.inner_has_std {
+            let mut v = std::mem::take(&mut self.spare);
+            v.clear();
+            v.resize(n, 0.0);
+            out.tau_ext_std = Some(v);
+        }
+        let std = out.tau_ext_std.as_mut().expect("set above");
+        for j in 0..n {
             // τ_ext ∈ [r − F_c⁻, r + F_c⁺] at rest: below zero by up to b⁺, above by up to b⁻.
             let (b_pos, b_neg) = self.band(j, input.qd[j]);
             out.tau_ext[j] = dead_zone(out.tau_ext[j], b_pos, b_neg);
+            let w = 1.0 - (input.qd[j] / self.velocity_scale[j]).tanh().abs();
+            let s = self.rest_std[j] * w;
+            std[j] = (std[j] * std[j] + s * s).sqrt();
         }
         out.wrench = None;
     }
@@ -193,9 +224,13 @@ mod tests {
         // r = +4: [1, 5.5] → 1.
         est.step(&input(&[4.0, 0.0], &[0.0, 0.0], &z, &m, &jac), &mut out);
         assert!((out.tau_ext[0] - 1.0).abs() < 1e-12);
+        // Friction's 1-σ at rest, whatever the fraction: (3 + 6)/2/√3; none on joint 2.
+        let std = out.tau_ext_std.clone().unwrap();
+        assert!((std[0] - 4.5 * DEFAULT_FRACTION).abs() < 1e-12 && std[1] == 0.0, "{std:?}");
         // Sliding at 10·v_s: the band is (1 − tanh 10) ≈ 4e-9 of itself.
         est.step(&input(&[4.0, 0.0], &[0.1, 0.0], &z, &m, &jac), &mut out);
         assert!((out.tau_ext[0] - 4.0).abs() < 1e-7);
+        assert!(out.tau_ext_std.as_ref().unwrap()[0] < 1e-7);
     }
 
     #[test]

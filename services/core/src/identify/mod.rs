@@ -756,6 +756,10 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     apply(&mut fitted, &params)?;
     let (joints, files) = evaluate(&fitted, prep, names, opts.min_speed);
     let (prior, _) = evaluate(robot, prep, names, opts.min_speed);
+    // The model's torque uncertainty per joint, for the MAP wrench mapping.
+    for (jp, r) in params.joints.iter_mut().zip(&joints) {
+        jp.residual_sigma = (r.n > 0 && r.rms.is_finite() && r.rms > 0.0).then_some(r.rms);
+    }
     Ok(IdentifyReport {
         params,
         joint_names: robot.model.joint_names.clone(),

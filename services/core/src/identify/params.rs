@@ -7,6 +7,7 @@
 //! drive_gain = 10.7                   # N·m/A
 //! friction = { coulomb_pos = 1.0, coulomb_neg = 1.2, viscous_pos = 0.5, viscous_neg = 0.4 }
 //! armature = 0.0                      # optional: reflected rotor inertia, kg·m² (into model.armature)
+//! residual_sigma = 1.2                # optional: the fit's RMS residual, N·m (into torque_sigma)
 //! [payload]                           # optional: replaces the robot's payload
 //! mass = 0.3
 //! com = [0.0, 0.0, 0.03]
@@ -40,6 +41,10 @@ pub struct JointIdent {
     /// model's `armature` (M_jj += a_j, τ_j += a_j q̈_j).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub armature: Option<f64>,
+    /// RMS residual of the fit on this joint's moving samples, N·m, as `identify` measured
+    /// it: `apply` puts it into the joint's `torque_sigma` (the MAP wrench mapping's Σ_τ).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_sigma: Option<f64>,
 }
 
 /// Inertial parameters of one moving body in its joint frame (see [`Inertia`]).
@@ -94,7 +99,7 @@ impl Params {
                 .joints
                 .iter()
                 .zip(&robot.model.armature)
-                .map(|(j, &a)| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: (a != 0.0).then_some(a) })
+                .map(|(j, &a)| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: (a != 0.0).then_some(a), residual_sigma: j.torque_sigma })
                 .collect(),
             payload: robot.config.payload,
             bodies: Vec::new(),
@@ -149,6 +154,11 @@ impl Params {
                     return Err(format!("joints[{i}].armature = {a}: must be finite and >= 0"));
                 }
             }
+            if let Some(s) = j.residual_sigma {
+                if !(s.is_finite() && s > 0.0) {
+                    return Err(format!("joints[{i}].residual_sigma = {s}: must be finite and > 0"));
+                }
+            }
         }
         if let Some(p) = &self.payload {
             let flat = p.com.iter().chain(p.inertia.iter().flatten());
@@ -195,6 +205,7 @@ pub fn apply(robot: &mut Robot, params: &Params) -> Result<(), String> {
     for (jp, j) in r.config.joints.iter_mut().zip(&params.joints) {
         jp.drive_gain = j.drive_gain;
         jp.friction = j.friction;
+        jp.torque_sigma = j.residual_sigma;
     }
     if params.payload.is_some() {
         r.config.payload = params.payload;

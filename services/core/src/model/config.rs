@@ -89,6 +89,10 @@ pub struct JointParams {
     /// N·m
     #[serde(default)]
     pub torque_limit: Option<f64>,
+    /// 1-σ of this joint's model torque error, N·m (the identification's residual, from
+    /// `--params`): the MAP wrench mapping's Σ_τ (`mapping::WrenchPrior`).
+    #[serde(default)]
+    pub torque_sigma: Option<f64>,
 }
 
 impl Default for JointParams {
@@ -102,6 +106,7 @@ impl Default for JointParams {
             velocity_limit: None,
             current_limit: None,
             torque_limit: None,
+            torque_sigma: None,
         }
     }
 }
@@ -244,7 +249,7 @@ impl Robot {
             if lo.is_nan() || hi.is_nan() || lo > hi {
                 return Err(field_err(f("position_min"), format!("position_min {lo} > position_max {hi}")));
             }
-            for (name, v) in [("velocity_limit", jp.velocity_limit), ("current_limit", jp.current_limit), ("torque_limit", jp.torque_limit)] {
+            for (name, v) in [("velocity_limit", jp.velocity_limit), ("current_limit", jp.current_limit), ("torque_limit", jp.torque_limit), ("torque_sigma", jp.torque_sigma)] {
                 if let Some(v) = v {
                     if !v.is_finite() || v <= 0.0 {
                         return Err(field_err(f(name), format!("{v} must be finite and > 0")));
