@@ -17,7 +17,7 @@ use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
 use wrenchflow_core::estimator::{self, stiction, EstimatorParams, StictionDeadband};
 use wrenchflow_core::eval::{self, EvalOptions, Segment};
 use wrenchflow_core::identify::{apply, Params};
-use wrenchflow_core::mapping::DampingConfig;
+use wrenchflow_core::mapping::{DampingConfig, WrenchPrior};
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::pipeline::{write_estimate_csv, Pipeline};
 use wrenchflow_core::safety::CollisionRule;
@@ -27,6 +27,12 @@ const PARAMS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/robots/ur5_ntnu_param
 
 /// |F| RMSE of (ours, UR's own) against the sensor at `fraction` of the Coulomb band.
 fn score(fraction: f64) -> (f64, f64) {
+    let (ours, vendor, _) = score_with(fraction, None);
+    (ours, vendor)
+}
+
+/// As [`score`], mapped with the MAP prior (force, moment σ) when given; also our slope α.
+fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
     let mut robot = Robot::load("ur5").unwrap();
     apply(&mut robot, &Params::load(PARAMS).unwrap()).unwrap();
     let n = robot.model.nv;
@@ -50,14 +56,20 @@ fn score(fraction: f64) -> (f64, f64) {
         CollisionRule::default(),
     )
     .unwrap();
+    let prior = prior.map(|(f, m)| {
+        let sigma: Vec<f64> = robot.config.joints.iter().map(|j| j.torque_sigma.expect("params carry residual_sigma")).collect();
+        WrenchPrior::new(sigma, f, m).unwrap()
+    });
+    let mut pipeline = pipeline.with_wrench_prior(prior).unwrap();
     let (rows, rejected) = pipeline.run(&mut source).unwrap();
     assert!(rejected.is_empty(), "{rejected:?}");
-    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("ur5-real-{}-{fraction}.csv", std::process::id()));
+    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("ur5-real-{}-{fraction}-{}.csv", std::process::id(), prior.is_some()));
     write_estimate_csv(&out, &rows, n).unwrap();
     let report = eval::evaluate(Path::new(INPUT), &out, &EvalOptions::default()).unwrap();
     let _ = std::fs::remove_file(&out);
-    let f = |source: &str| report.table(source, Segment::All).and_then(|t| t.get("|F|")).unwrap().rmse;
-    (f("estimate"), f("vendor"))
+    let f = |source: &str| report.table(source, Segment::All).and_then(|t| t.get("|F|")).unwrap().clone();
+    let (e, v) = (f("estimate"), f("vendor"));
+    (e.rmse, v.rmse, e.slope.unwrap_or(f64::NAN))
 }
 
 #[test]
@@ -69,4 +81,14 @@ fn stiction_dead_zone_beats_the_vendor_on_the_ft_file() {
     // makes the difference, not something else in the path.
     let (off, _) = score(0.0);
     assert!(off > 9.0 && ours < off - 3.0, "without the dead-zone {off:.3} N, with it {ours:.3} N");
+}
+
+/// The MAP mapping (σ_F 30 N, σ_M 3 N·m, Σ_τ = the params' residual_sigma + the stiction
+/// σ at rest) keeps the bar and the pushes' size: it shrinks the wrench only by what the
+/// joints' uncertainty at rest hides (slope measured 0.86, without it 1.06).
+#[test]
+fn map_mapping_keeps_the_bar_on_the_ft_file() {
+    let (ours, _, alpha) = score_with(stiction::DEFAULT_FRACTION, Some((30.0, 3.0)));
+    assert!(ours <= 6.0, "|F| RMSE {ours:.3} N vs the bar 6 N");
+    assert!(alpha > 0.75 && alpha < 1.1, "slope {alpha:.3}");
 }

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use selector::{Selector, SelectorConfig, Switch, SwapOutcome};
 use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
 use wrenchflow_core::keys::{stage, Keys};
-use wrenchflow_core::mapping::{wrench_sample, DampingConfig};
+use wrenchflow_core::mapping::{wrench_sample_with, DampingConfig, WrenchPrior};
 use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, SwitchKind};
 use wrenchflow_core::seq::{SeqCheck, SeqTracker};
 use wrenchflow_core::time::now_ns;
@@ -26,6 +26,8 @@ pub struct MapperConfig {
     /// Active at start-up, the fail-over order and the health bounds.
     pub selector: SelectorConfig,
     pub damping: DampingConfig,
+    /// MAP mapping instead of the DLS (see `wrenchflow_core::mapping`).
+    pub prior: Option<WrenchPrior>,
 }
 
 #[derive(clap::Args, Clone, Debug, PartialEq)]
@@ -60,6 +62,13 @@ pub struct MapperArgs {
     /// Damping at a singularity.
     #[arg(long, default_value_t = DampingConfig::default().lambda_max)]
     pub damping_max: f64,
+    /// MAP wrench mapping with this prior 1-σ of force (N) and moment (N·m); needs
+    /// --tau-sigma. Absent: the damped pseudo-inverse.
+    #[arg(long, value_name = "F,M", value_delimiter = ',')]
+    pub wrench_prior: Vec<f64>,
+    /// Per-joint 1-σ of the model torque, N·m (an identified params file's residual_sigma).
+    #[arg(long, value_name = "S", value_delimiter = ',')]
+    pub tau_sigma: Vec<f64>,
     /// Instance id (status, liveliness).
     #[arg(long, default_value = "main")]
     pub id: String,
@@ -78,6 +87,8 @@ impl Default for MapperArgs {
             fault_hold_ms: s.fault_hold_s * 1e3,
             damping_epsilon: d.epsilon,
             damping_max: d.lambda_max,
+            wrench_prior: Vec::new(),
+            tau_sigma: Vec::new(),
             id: "main".into(),
         }
     }
@@ -101,7 +112,13 @@ impl MapperArgs {
         selector.fresh_s = self.fresh_ms / 1e3;
         selector.fault_hold_s = self.fault_hold_ms / 1e3;
         selector.validate().map_err(|e| anyhow::anyhow!("wrench-mapper flags: {e}"))?;
+        let prior = match (&self.wrench_prior[..], self.tau_sigma.is_empty()) {
+            ([], true) => None,
+            (&[f, m], false) => Some(WrenchPrior::new(self.tau_sigma.clone(), f, m).map_err(|e| anyhow::anyhow!("--wrench-prior/--tau-sigma: {e}"))?),
+            _ => anyhow::bail!("--wrench-prior F,M and --tau-sigma S1,...,Sn go together (got {:?} and {:?})", self.wrench_prior, self.tau_sigma),
+        };
         Ok(MapperConfig {
+            prior,
             robot: robot.to_string(),
             instance: self.id.clone(),
             selector,
@@ -422,7 +439,7 @@ async fn on_sample(
     }
     status.observe_trace(header, received);
     let started = Instant::now();
-    let mut w = match wrench_sample(&ext, false, &config.damping) {
+    let mut w = match wrench_sample_with(&ext, false, &config.damping, config.prior.as_ref()) {
         Ok(w) => w,
         Err(e) => {
             let e = format!("{key} seq {}: {e}", header.seq);

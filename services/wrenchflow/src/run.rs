@@ -87,7 +87,13 @@ pub async fn run_many(
         if a.rate != args.rate || a.dynamics_cli() != args.dynamics_cli() {
             anyhow::bail!("run: estimator {} has other dynamics flags or rate than the first (one graph has one dynamics stage)", a.estimator);
         }
-        if all_args[..k].iter().any(|b| b.estimator == a.estimator) {
+        if a.wrench_prior.as_deref().is_some_and(|w| w.trim() != "off") {
+            // The graph's wrench-mapper takes it as --wrench-prior/--tau-sigma, but the
+            // graph spec does not forward mapper flags yet: refuse rather than differ from
+            // `estimate` silently.
+            anyhow::bail!("run: --wrench-prior is not forwarded to the graph's wrench-mapper yet; use `estimate`");
+        }
+                if all_args[..k].iter().any(|b| b.estimator == a.estimator) {
             anyhow::bail!("run: estimator {} appears twice", a.estimator);
         }
     }
