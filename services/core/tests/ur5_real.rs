@@ -46,7 +46,7 @@ fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
     let est = estimator::build("momentum", n, &EstimatorParams::for_rate(rate)).unwrap();
     let friction: Vec<_> = robot.config.joints.iter().map(|j| j.friction).collect();
     let est = StictionDeadband::wrap(est, &friction, fraction).unwrap();
-    let mut pipeline = Pipeline::new(
+    let pipeline = Pipeline::new(
         "ur5",
         Box::new(RigidBodyDynamics::new(&robot)),
         ModelStageConfig::for_rate(rate),
@@ -60,10 +60,11 @@ fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
         let sigma: Vec<f64> = robot.config.joints.iter().map(|j| j.torque_sigma.expect("params carry residual_sigma")).collect();
         WrenchPrior::new(sigma, f, m).unwrap()
     });
+    let mapped_by_prior = prior.is_some();
     let mut pipeline = pipeline.with_wrench_prior(prior).unwrap();
     let (rows, rejected) = pipeline.run(&mut source).unwrap();
     assert!(rejected.is_empty(), "{rejected:?}");
-    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("ur5-real-{}-{fraction}-{}.csv", std::process::id(), prior.is_some()));
+    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("ur5-real-{}-{fraction}-{}.csv", std::process::id(), mapped_by_prior));
     write_estimate_csv(&out, &rows, n).unwrap();
     let report = eval::evaluate(Path::new(INPUT), &out, &EvalOptions::default()).unwrap();
     let _ = std::fs::remove_file(&out);
