@@ -84,9 +84,9 @@ fn stiction_dead_zone_beats_the_vendor_on_the_ft_file() {
     assert!(off > 9.0 && ours < off - 3.0, "without the dead-zone {off:.3} N, with it {ours:.3} N");
 }
 
-/// The MAP mapping (σ_F 30 N, σ_M 3 N·m, Σ_τ = the params' residual_sigma + the stiction
-/// σ at rest) keeps the bar and the pushes' size: it shrinks the wrench only by what the
-/// joints' uncertainty at rest hides (slope measured 0.86, without it 1.06).
+/// The MAP mapping (σ_F 30 N, σ_M 3 N·m, Σ_τ = the params' residual_sigma ⊕ the σ at rest,
+/// max(F_c/√3, rest_sigma)) keeps the bar; it shrinks the wrench by what the joints'
+/// uncertainty at rest hides (slope measured 0.86, 1.05 without it).
 #[test]
 fn map_mapping_keeps_the_bar_on_the_ft_file() {
     let (ours, _, alpha) = score_with(stiction::DEFAULT_FRACTION, Some((30.0, 3.0)));

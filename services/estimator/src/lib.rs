@@ -89,7 +89,8 @@ impl EstimatorArgs {
     pub fn build_for(&self, robot: &wrenchflow_core::model::Robot) -> anyhow::Result<Box<dyn Estimator>> {
         let est = self.build(robot.model.nv)?;
         let friction: Vec<_> = robot.config.joints.iter().map(|j| j.friction).collect();
-        estimator::StictionDeadband::wrap(est, &friction, self.stiction_band).map_err(|e| anyhow::anyhow!("--stiction-band: {e}"))
+        let rest: Vec<_> = robot.config.joints.iter().map(|j| j.rest_torque_sigma).collect();
+        estimator::StictionDeadband::wrap_with(est, &friction, &rest, self.stiction_band).map_err(|e| anyhow::anyhow!("--stiction-band: {e}"))
     }
 }
 

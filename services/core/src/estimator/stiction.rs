@@ -61,6 +61,23 @@ pub struct StictionDeadband {
 }
 
 impl StictionDeadband {
+    /// Sets each joint's σ at rest (published as tau_ext_std) to max(F_c/√3, the measured
+    /// spread at rest `rest_sigma[j]`, when given): the band itself is not widened.
+    pub fn with_rest_sigma(mut self, rest_sigma: &[Option<f64>]) -> Result<Self, String> {
+        if rest_sigma.len() != self.rest_std.len() {
+            return Err(format!("stiction dead-zone: {} rest sigmas for {} joints", rest_sigma.len(), self.rest_std.len()));
+        }
+        for (j, (s, r)) in self.rest_std.iter_mut().zip(rest_sigma).enumerate() {
+            if let Some(r) = *r {
+                if !(r.is_finite() && r >= 0.0) {
+                    return Err(format!("stiction dead-zone: joint {} rest sigma {r}: must be finite and >= 0", j + 1));
+                }
+                *s = s.max(r);
+            }
+        }
+        Ok(self)
+    }
+
     /// Wraps `inner` with the band of `friction` (one per joint) times `fraction`.
     pub fn new(inner: Box<dyn Estimator>, friction: &[Friction], fraction: f64) -> Result<Self, String> {
         let n = inner.n_joints();
@@ -86,6 +103,11 @@ impl StictionDeadband {
 
     /// `inner` wrapped when any joint has a band, else `inner` itself.
     pub fn wrap(inner: Box<dyn Estimator>, friction: &[Friction], fraction: f64) -> Result<Box<dyn Estimator>, String> {
+        Self::wrap_with(inner, friction, &vec![None; friction.len()], fraction)
+    }
+
+    /// As [`Self::wrap`], with the measured σ at rest of [`Self::with_rest_sigma`].
+    pub fn wrap_with(inner: Box<dyn Estimator>, friction: &[Friction], rest_sigma: &[Option<f64>], fraction: f64) -> Result<Box<dyn Estimator>, String> {
         let any = fraction > 0.0 && friction.iter().any(|f| f.coulomb_pos > 0.0 || f.coulomb_neg > 0.0);
         if !any {
             if !(fraction.is_finite() && fraction >= 0.0) {
@@ -93,7 +115,7 @@ impl StictionDeadband {
             }
             return Ok(inner);
         }
-        Ok(Box::new(Self::new(inner, friction, fraction)?))
+        Ok(Box::new(Self::new(inner, friction, fraction)?.with_rest_sigma(rest_sigma)?))
     }
 
     /// The band (below, above zero) of joint `j` at velocity `qd`.
@@ -231,6 +253,11 @@ mod tests {
         est.step(&input(&[4.0, 0.0], &[0.1, 0.0], &z, &m, &jac), &mut out);
         assert!((out.tau_ext[0] - 4.0).abs() < 1e-7);
         assert!(out.tau_ext_std.as_ref().unwrap()[0] < 1e-7);
+        // A measured spread at rest larger than F_c/√3 replaces it; a smaller one does not.
+        let mut est = StictionDeadband::new(Box::new(Echo(2)), &[f, f], 0.5).unwrap().with_rest_sigma(&[Some(4.0), Some(0.1)]).unwrap();
+        est.step(&input(&[0.0, 0.0], &[0.0, 0.0], &z, &m, &jac), &mut out);
+        let std = out.tau_ext_std.clone().unwrap();
+        assert!((std[0] - 4.0).abs() < 1e-12 && (std[1] - 4.5 * DEFAULT_FRACTION).abs() < 1e-12, "{std:?}");
     }
 
     #[test]

@@ -132,6 +132,10 @@ pub struct JointResidual {
     pub r2: f64,
     /// RMS over every sample, standstill included (what an estimator sees), N·m.
     pub rms_all: f64,
+    /// Samples with this joint at rest (|q̇_j| below the friction's velocity scale), and
+    /// the RMS residual on them, N·m (static friction's spread).
+    pub n_rest: usize,
+    pub rms_rest: f64,
 }
 
 /// Per-joint RMS residual of one recording (all samples).
@@ -759,6 +763,8 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     // The model's torque uncertainty per joint, for the MAP wrench mapping.
     for (jp, r) in params.joints.iter_mut().zip(&joints) {
         jp.residual_sigma = (r.n > 0 && r.rms.is_finite() && r.rms > 0.0).then_some(r.rms);
+        // Too few rest samples say nothing about the spread (≥ 1 s at 125 Hz after decimation by 2).
+        jp.rest_sigma = (r.n_rest >= 60 && r.rms_rest.is_finite() && r.rms_rest > 0.0).then_some(r.rms_rest);
     }
     Ok(IdentifyReport {
         params,
@@ -783,6 +789,7 @@ pub fn evaluate(robot: &Robot, prep: &Prepared, names: &[String], min_speed: f64
     let mut fric = vec![0.0; n];
     let mut meas = vec![0.0; n];
     let (mut cnt, mut sr, mut sm, mut smm, mut ra) = (vec![0usize; n], vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let (mut cnt_rest, mut s_rest) = (vec![0usize; n], vec![0.0; n]);
     let mut per_file: Vec<(usize, Vec<f64>)> = vec![(0, vec![0.0; n]); names.len()];
     for k in 0..prep.len() {
         let (q, qd, qdd, cur) = prep.sample(k);
@@ -795,6 +802,10 @@ pub fn evaluate(robot: &Robot, prep: &Prepared, names: &[String], min_speed: f64
             let e = meas[j] - data.tau[j] - fric[j];
             ra[j] += e * e;
             pf.1[j] += e * e;
+            if qd[j].abs() < robot.config.joints[j].friction.velocity_scale {
+                cnt_rest[j] += 1;
+                s_rest[j] += e * e;
+            }
             if qd[j].abs() >= min_speed {
                 cnt[j] += 1;
                 sr[j] += e * e;
@@ -808,7 +819,14 @@ pub fn evaluate(robot: &Robot, prep: &Prepared, names: &[String], min_speed: f64
         .map(|j| {
             let c = cnt[j].max(1) as f64;
             let sst = smm[j] - sm[j] * sm[j] / c;
-            JointResidual { n: cnt[j], rms: (sr[j] / c).sqrt(), r2: if sst > 0.0 { 1.0 - sr[j] / sst } else { f64::NAN }, rms_all: (ra[j] / m).sqrt() }
+            JointResidual {
+                n: cnt[j],
+                rms: (sr[j] / c).sqrt(),
+                r2: if sst > 0.0 { 1.0 - sr[j] / sst } else { f64::NAN },
+                rms_all: (ra[j] / m).sqrt(),
+                n_rest: cnt_rest[j],
+                rms_rest: if cnt_rest[j] > 0 { (s_rest[j] / cnt_rest[j] as f64).sqrt() } else { f64::NAN },
+            }
         })
         .collect();
     let files = per_file

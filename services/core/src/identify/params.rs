@@ -8,6 +8,7 @@
 //! friction = { coulomb_pos = 1.0, coulomb_neg = 1.2, viscous_pos = 0.5, viscous_neg = 0.4 }
 //! armature = 0.0                      # optional: reflected rotor inertia, kg·m² (into model.armature)
 //! residual_sigma = 1.2                # optional: the fit's RMS residual, N·m (into torque_sigma)
+//! rest_sigma = 4.0                    # optional: RMS residual at rest, N·m (into rest_torque_sigma)
 //! [payload]                           # optional: replaces the robot's payload
 //! mass = 0.3
 //! com = [0.0, 0.0, 0.03]
@@ -45,6 +46,10 @@ pub struct JointIdent {
     /// it: `apply` puts it into the joint's `torque_sigma` (the MAP wrench mapping's Σ_τ).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_sigma: Option<f64>,
+    /// RMS residual on this joint's samples at rest (|q̇_j| below the friction model's
+    /// velocity scale), N·m: static friction's spread; into `rest_torque_sigma`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rest_sigma: Option<f64>,
 }
 
 /// Inertial parameters of one moving body in its joint frame (see [`Inertia`]).
@@ -99,7 +104,7 @@ impl Params {
                 .joints
                 .iter()
                 .zip(&robot.model.armature)
-                .map(|(j, &a)| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: (a != 0.0).then_some(a), residual_sigma: j.torque_sigma })
+                .map(|(j, &a)| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: (a != 0.0).then_some(a), residual_sigma: j.torque_sigma, rest_sigma: j.rest_torque_sigma })
                 .collect(),
             payload: robot.config.payload,
             bodies: Vec::new(),
@@ -154,9 +159,11 @@ impl Params {
                     return Err(format!("joints[{i}].armature = {a}: must be finite and >= 0"));
                 }
             }
-            if let Some(s) = j.residual_sigma {
-                if !(s.is_finite() && s > 0.0) {
-                    return Err(format!("joints[{i}].residual_sigma = {s}: must be finite and > 0"));
+            for (what, v) in [("residual_sigma", j.residual_sigma), ("rest_sigma", j.rest_sigma)] {
+                if let Some(s) = v {
+                    if !(s.is_finite() && s > 0.0) {
+                        return Err(format!("joints[{i}].{what} = {s}: must be finite and > 0"));
+                    }
                 }
             }
         }
@@ -206,6 +213,7 @@ pub fn apply(robot: &mut Robot, params: &Params) -> Result<(), String> {
         jp.drive_gain = j.drive_gain;
         jp.friction = j.friction;
         jp.torque_sigma = j.residual_sigma;
+        jp.rest_torque_sigma = j.rest_sigma;
     }
     if params.payload.is_some() {
         r.config.payload = params.payload;

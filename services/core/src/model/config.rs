@@ -93,6 +93,10 @@ pub struct JointParams {
     /// `--params`): the MAP wrench mapping's Σ_τ (`mapping::WrenchPrior`).
     #[serde(default)]
     pub torque_sigma: Option<f64>,
+    /// 1-σ of this joint's model torque error at rest, N·m (static friction's spread,
+    /// measured by `identify`): the stiction wrapper's σ at rest when larger than F_c/√3.
+    #[serde(default)]
+    pub rest_torque_sigma: Option<f64>,
 }
 
 impl Default for JointParams {
@@ -107,6 +111,7 @@ impl Default for JointParams {
             current_limit: None,
             torque_limit: None,
             torque_sigma: None,
+            rest_torque_sigma: None,
         }
     }
 }
@@ -249,7 +254,7 @@ impl Robot {
             if lo.is_nan() || hi.is_nan() || lo > hi {
                 return Err(field_err(f("position_min"), format!("position_min {lo} > position_max {hi}")));
             }
-            for (name, v) in [("velocity_limit", jp.velocity_limit), ("current_limit", jp.current_limit), ("torque_limit", jp.torque_limit), ("torque_sigma", jp.torque_sigma)] {
+            for (name, v) in [("velocity_limit", jp.velocity_limit), ("current_limit", jp.current_limit), ("torque_limit", jp.torque_limit), ("torque_sigma", jp.torque_sigma), ("rest_torque_sigma", jp.rest_torque_sigma)] {
                 if let Some(v) = v {
                     if !v.is_finite() || v <= 0.0 {
                         return Err(field_err(f(name), format!("{v} must be finite and > 0")));
