@@ -145,6 +145,7 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         active: "a".into(),
         rate: 1000.0,
         dynamics_extra: Vec::new(),
+        mapper_extra: Vec::new(),
         safety_extra: Vec::new(),
         force_controller: None,
         base_port: p[0],

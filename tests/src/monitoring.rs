@@ -32,6 +32,7 @@ pub fn sim_graph_spec(wire: &str, base_port: u16, seconds: f64) -> GraphSpec {
         active: EST_A.into(),
         rate: 1000.0,
         dynamics_extra: Vec::new(),
+        mapper_extra: Vec::new(),
         safety_extra: Vec::new(),
         force_controller: None,
         base_port,

@@ -141,6 +141,7 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         // The demo runs all stages, the simulator and itself on one machine without a
         // real-time kernel; scheduling stalls of 50–80 ms were seen on a loaded 2-core
         // box, so the staleness deadline is the drive bridge's own 100 ms watchdog.
+        mapper_extra: Vec::new(),
         safety_extra: vec!["--force-limit".into(), "60".into(), "--deadline-ms".into(), "100".into()],
         force_controller: None,
         base_port: opts.base_port,

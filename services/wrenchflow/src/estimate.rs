@@ -52,28 +52,56 @@ pub struct PipelineArgs {
     pub stiction_band: Option<f64>,
     /// Map τ_ext to the wrench by MAP / weighted least squares with this prior 1-σ of the
     /// force (N) and the moment (N·m), Σ_τ the per-joint residual σ that `identify` stored
-    /// in `--params` (`residual_sigma`); `off` or absent: the damped pseudo-inverse.
-    #[arg(long, value_name = "F,M")]
+    /// in `--params` (`residual_sigma`); `off`: the damped pseudo-inverse [default: 30,3
+    /// when the robot carries those σ, else the damped pseudo-inverse].
+    #[arg(long, value_name = "F,M|off")]
     pub wrench_prior: Option<String>,
+}
+
+/// The wrench prior a robot with identified torque σ (`residual_sigma` in its params) is
+/// mapped with unless told otherwise: 30 N of force, 3 N·m of moment (tens of newtons at a
+/// 0.1 m lever). Chosen, not fitted: on free-motion files any smaller prior scores better,
+/// so those cannot tune it (README, real UR5).
+pub const DEFAULT_WRENCH_PRIOR: [f64; 2] = [30.0, 3.0];
+
+/// `--wrench-prior` for `robot`: `None` (the flag absent) is the default above when the
+/// robot carries torque σ and the damped pseudo-inverse otherwise (a URDF's rigid body, a
+/// preset); `off` is the pseudo-inverse; `F,M` needs the σ.
+pub fn wrench_prior_for(robot: &Robot, spec: Option<&str>) -> anyhow::Result<Option<WrenchPrior>> {
+    let sigma: Option<Vec<f64>> = robot.config.joints.iter().map(|j| j.torque_sigma).collect();
+    let [force, moment] = match spec.map(str::trim) {
+        None => match &sigma {
+            Some(_) => DEFAULT_WRENCH_PRIOR,
+            None => return Ok(None),
+        },
+        Some("off") => return Ok(None),
+        Some(spec) => {
+            let v: Vec<f64> = spec
+                .split(',')
+                .map(|x| x.trim().parse::<f64>().map_err(|e| anyhow::anyhow!("--wrench-prior `{spec}`: `{x}`: {e}")))
+                .collect::<anyhow::Result<_>>()?;
+            let [f, m] = v[..] else { anyhow::bail!("--wrench-prior `{spec}`: want F,M (force N, moment N·m) or off") };
+            [f, m]
+        }
+    };
+    let Some(sigma) = sigma else {
+        anyhow::bail!("--wrench-prior: robot `{}` has no per-joint torque sigma (use --params from `wrenchflow identify`, which stores residual_sigma)", robot.source)
+    };
+    Ok(Some(WrenchPrior::new(sigma, force, moment).map_err(|e| anyhow::anyhow!("--wrench-prior: {e}"))?))
+}
+
+/// The wrench-mapper service's flags for `prior` (`{}` prints each f64 so it parses back
+/// to the same bits: the graph maps exactly as `estimate` does).
+pub fn mapper_flags(prior: Option<&WrenchPrior>) -> Vec<String> {
+    let Some(p) = prior else { return Vec::new() };
+    let sig: Vec<String> = p.tau_sigma.iter().map(|s| format!("{s}")).collect();
+    vec!["--wrench-prior".into(), format!("{},{}", p.force_sigma, p.moment_sigma), "--tau-sigma".into(), sig.join(",")]
 }
 
 impl PipelineArgs {
     /// The `--wrench-prior` of `robot`, if on.
     pub fn wrench_prior(&self, robot: &Robot) -> anyhow::Result<Option<WrenchPrior>> {
-        let Some(spec) = self.wrench_prior.as_deref() else { return Ok(None) };
-        if spec.trim() == "off" {
-            return Ok(None);
-        }
-        let v: Vec<f64> = spec
-            .split(',')
-            .map(|x| x.trim().parse::<f64>().map_err(|e| anyhow::anyhow!("--wrench-prior `{spec}`: `{x}`: {e}")))
-            .collect::<anyhow::Result<_>>()?;
-        let [force, moment] = v[..] else { anyhow::bail!("--wrench-prior `{spec}`: want F,M (force N, moment N·m) or off") };
-        let sigma: Option<Vec<f64>> = robot.config.joints.iter().map(|j| j.torque_sigma).collect();
-        let Some(sigma) = sigma else {
-            anyhow::bail!("--wrench-prior: robot `{}` has no per-joint torque sigma (use --params from `wrenchflow identify`, which stores residual_sigma)", robot.source)
-        };
-        Ok(Some(WrenchPrior::new(sigma, force, moment).map_err(|e| anyhow::anyhow!("--wrench-prior: {e}"))?))
+        wrench_prior_for(robot, self.wrench_prior.as_deref())
     }
     pub fn dynamics_args(&self, rate: f64) -> DynamicsArgs {
         let mut d = DynamicsArgs { rate, qd_cutoff: self.qd_cutoff, qdd_cutoff: self.qdd_cutoff, ..DynamicsArgs::default() };

@@ -52,6 +52,7 @@ pub struct GraphSpec {
     pub rate: f64,
     /// Extra flags per stage.
     pub dynamics_extra: Vec<String>,
+    pub mapper_extra: Vec<String>,
     pub safety_extra: Vec<String>,
     pub force_controller: Option<Vec<String>>,
     /// Loopback ports: the hub (the launcher's own session) and one per child.
@@ -143,6 +144,7 @@ impl ProcessGraph {
         let z = spec.child_zenoh(next());
         let mut a: Vec<String> = Vec::new();
         a.extend(["--robot-name".into(), spec.wire_name.clone(), "--active".into(), spec.active.clone()]);
+        a.extend(spec.mapper_extra.clone());
         lines.push(("wrench-mapper".to_string(), z, a));
         if spec.safety_monitor {
             let z = spec.child_zenoh(next());

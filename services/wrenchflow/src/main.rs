@@ -129,6 +129,10 @@ enum Command {
         /// All stages as tasks of this process sharing one Zenoh session.
         #[arg(long)]
         in_process: bool,
+        /// The wrench mapper's prior, F,M or off, as on `estimate` [default: 30,3 when the
+        /// robot carries identified torque σ (--params), else the damped pseudo-inverse].
+        #[arg(long, value_name = "F,M|off")]
+        wrench_prior: Option<String>,
     },
     /// The main job: the six binaries and the simulator on loopback — free motion, a
     /// collision that must stop the arm, a reset, then 30 s of force control at 40 N —
@@ -346,7 +350,7 @@ async fn main() -> anyhow::Result<()> {
             wrenchflow::estimate::write(&output, &outcome)?;
             eprintln!("wrote {} rows to {} ({} rejected)", outcome.rows.len(), output.display(), outcome.rejected.len());
         }
-        Command::Up { robot: robot_args, sim, replay, looping, estimators, active, rate, no_controller, port, in_process } => {
+        Command::Up { robot: robot_args, sim, replay, looping, estimators, active, rate, no_controller, port, in_process, wrench_prior } => {
             let robot_args = if robot_args.robot.is_none() && robot_args.urdf.is_none() {
                 RobotArgs::preset("ur5")
             } else {
@@ -380,6 +384,7 @@ async fn main() -> anyhow::Result<()> {
                 active,
                 rate: rate.unwrap_or(default_rate),
                 dynamics_extra: Vec::new(),
+                mapper_extra: wrenchflow::estimate::mapper_flags(wrenchflow::estimate::wrench_prior_for(&robot, wrench_prior.as_deref())?.as_ref()),
                 safety_extra: Vec::new(),
                 force_controller: if no_controller { None } else { Some(Vec::new()) },
                 base_port: port,

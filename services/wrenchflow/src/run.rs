@@ -87,13 +87,10 @@ pub async fn run_many(
         if a.rate != args.rate || a.dynamics_cli() != args.dynamics_cli() {
             anyhow::bail!("run: estimator {} has other dynamics flags or rate than the first (one graph has one dynamics stage)", a.estimator);
         }
-        if a.wrench_prior.as_deref().is_some_and(|w| w.trim() != "off") {
-            // The graph's wrench-mapper takes it as --wrench-prior/--tau-sigma, but the
-            // graph spec does not forward mapper flags yet: refuse rather than differ from
-            // `estimate` silently.
-            anyhow::bail!("run: --wrench-prior is not forwarded to the graph's wrench-mapper yet; use `estimate`");
+        if a.wrench_prior != args.wrench_prior {
+            anyhow::bail!("run: estimator {} has another --wrench-prior than the first (one graph has one wrench mapper)", a.estimator);
         }
-                if all_args[..k].iter().any(|b| b.estimator == a.estimator) {
+        if all_args[..k].iter().any(|b| b.estimator == a.estimator) {
             anyhow::bail!("run: estimator {} appears twice", a.estimator);
         }
     }
@@ -114,6 +111,7 @@ pub async fn run_many(
         active: args.estimator.clone(),
         rate,
         dynamics_extra: args.dynamics_cli(),
+        mapper_extra: crate::estimate::mapper_flags(args.wrench_prior(robot)?.as_ref()),
         safety_extra: Vec::new(),
         force_controller: if opts.force_controller { Some(Vec::new()) } else { None },
         base_port: opts.base_port,
