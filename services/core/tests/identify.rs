@@ -59,6 +59,25 @@ fn truth_robot() -> Robot {
     r
 }
 
+/// The truth of the body-fit tests: no payload, the wrist 30 % lighter than the URDF.
+fn lighter_wrist_truth() -> Robot {
+    let mut truth = truth_robot();
+    truth.config.payload = None;
+    truth.rebuild_model().unwrap();
+    truth.model = truth.model.with_scaled_link_masses(&[1.0, 1.0, 1.0, 0.7, 0.7, 0.7]).unwrap();
+    truth
+}
+
+/// The plain URDF as the prior, with the truth's drive gains (known, fixed in the fit).
+fn urdf_prior_with_gains_of(truth: &Robot) -> Robot {
+    let mut prior = Robot::load("ur5").unwrap();
+    for (jp, jt) in prior.config.joints.iter_mut().zip(&truth.config.joints) {
+        jp.drive_gain = jt.drive_gain;
+    }
+    prior.rebuild_model().unwrap();
+    prior
+}
+
 #[test]
 fn recovers_simulated_gains_friction_and_payload() {
     let truth = truth_robot();
@@ -92,16 +111,9 @@ fn recovers_simulated_gains_friction_and_payload() {
 fn bodies_fit_with_known_gains_reduces_a_wrong_model_to_the_noise() {
     // Truth: the URDF with the wrist 30 % lighter; the prior is the plain URDF. With the
     // gains known, fitting the bodies' inertial parameters must explain the torques.
-    let mut truth = truth_robot();
-    truth.config.payload = None;
-    truth.rebuild_model().unwrap();
-    truth.model = truth.model.with_scaled_link_masses(&[1.0, 1.0, 1.0, 0.7, 0.7, 0.7]).unwrap();
+    let truth = lighter_wrist_truth();
     let recs = [simulate(&truth, 0.02, 3)];
-    let mut prior = Robot::load("ur5").unwrap();
-    for (jp, jt) in prior.config.joints.iter_mut().zip(&truth.config.joints) {
-        jp.drive_gain = jt.drive_gain;
-    }
-    prior.rebuild_model().unwrap();
+    let prior = urdf_prior_with_gains_of(&truth);
     let opts = IdentifyOptions {
         fixed_gains: (0..6).collect(),
         fit_payload: false,
@@ -225,18 +237,11 @@ fn armature_is_recovered_and_the_body_fit_is_physically_consistent() {
     // M(q) PD everywhere) and still explain the torques, with the armature ≥ 0 recovered
     // on the joints where it is not confounded with a body (wrist 1–3: the rotor of joint
     // 1 and 2 turns like the body's own inertia about that axis).
-    let mut truth = truth_robot();
-    truth.config.payload = None;
-    truth.rebuild_model().unwrap();
-    truth.model = truth.model.with_scaled_link_masses(&[1.0, 1.0, 1.0, 0.7, 0.7, 0.7]).unwrap();
+    let mut truth = lighter_wrist_truth();
     let arm = [1.5, 1.3, 1.9, 0.3, 0.13, 0.2];
     truth.model.armature = arm.to_vec();
     let recs = [simulate(&truth, 0.02, 5)];
-    let mut prior = Robot::load("ur5").unwrap();
-    for (jp, jt) in prior.config.joints.iter_mut().zip(&truth.config.joints) {
-        jp.drive_gain = jt.drive_gain;
-    }
-    prior.rebuild_model().unwrap();
+    let prior = urdf_prior_with_gains_of(&truth);
     let opts = IdentifyOptions {
         fixed_gains: (0..6).collect(),
         fit_payload: false,

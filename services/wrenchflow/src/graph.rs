@@ -276,7 +276,7 @@ impl Drop for ProcessGraph {
 /// Cancels the in-process graph when dropped.
 pub struct InProcessGraph {
     pub shutdown: CancellationToken,
-    pub tasks: Vec<(String, tokio::task::JoinHandle<anyhow::Result<()>>)>,
+    pub tasks: Vec<(String, StageHandle)>,
 }
 
 impl Drop for InProcessGraph {
@@ -341,53 +341,76 @@ fn parse<P: clap::Parser>(bin: &str, args: &[String]) -> anyhow::Result<P> {
         .map_err(|e| anyhow::anyhow!("{bin} flags: {e}"))
 }
 
-/// Starts one stage as a task on a shared session, from its binary's flags.
-pub fn spawn_stage(
-    bin: &str,
-    args: &[String],
-    session: &zenoh::Session,
-    shutdown: &CancellationToken,
-) -> anyhow::Result<tokio::task::JoinHandle<anyhow::Result<()>>> {
+/// A stage of an in-process graph: its own thread, so it is stopped by `shutdown` and
+/// watched by `is_finished`.
+pub type StageHandle = std::thread::JoinHandle<anyhow::Result<()>>;
+
+/// Runs a stage on its own thread with its own runtime. Zenoh delivers a local put by
+/// calling the subscriber's handler in the publisher's thread, and a full FIFO blocks that
+/// thread until the consumer drains it. With every stage a task of one shared runtime, a
+/// consumer that had fallen behind (a loaded host) could so block every worker, and then
+/// never run again: a deadlock, seen in `tests/graph_replay.rs`. One thread per stage keeps
+/// the back-pressure what it is between processes — the publisher waits, the consumer runs.
+fn on_own_thread<F>(bin: &str, stage: F) -> anyhow::Result<StageHandle>
+where
+    F: std::future::Future<Output = anyhow::Result<()>> + Send + 'static,
+{
+    // Multi-thread with one worker, not current-thread: Zenoh refuses the current-thread
+    // scheduler for its blocking calls, and the stages' status reporters run beside them.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name(format!("{bin}-rt"))
+        .enable_all()
+        .build()
+        .map_err(|e| anyhow::anyhow!("{bin}: starting its runtime: {e}"))?;
+    std::thread::Builder::new()
+        .name(bin.to_string())
+        .spawn(move || rt.block_on(stage))
+        .map_err(|e| anyhow::anyhow!("{bin}: starting its thread: {e}"))
+}
+
+/// Starts one stage on its own thread on a shared session, from its binary's flags.
+pub fn spawn_stage(bin: &str, args: &[String], session: &zenoh::Session, shutdown: &CancellationToken) -> anyhow::Result<StageHandle> {
     let session = session.clone();
     let shutdown = shutdown.clone();
-    Ok(match bin {
+    match bin {
         "drive-bridge" => {
             let c: stage_cli::DriveBridge = parse(bin, args)?;
             let robot = c.robot.load()?;
             let (config, source) = c.bridge.build(&robot, &c.robot.wire_name(&robot))?;
-            tokio::spawn(async move { wrenchflow_drive_bridge::run(session, config, source, shutdown).await.map(|_| ()) })
+            on_own_thread(bin, async move { wrenchflow_drive_bridge::run(session, config, source, shutdown).await.map(|_| ()) })
         }
         "dynamics" => {
             let c: stage_cli::Dynamics = parse(bin, args)?;
             let robot = c.robot.load()?;
             let (config, model) = c.dynamics.build(&robot, &c.robot.wire_name(&robot))?;
-            tokio::spawn(wrenchflow_dynamics::run(session, config, model, shutdown))
+            on_own_thread(bin, wrenchflow_dynamics::run(session, config, model, shutdown))
         }
         "estimator" => {
             let c: stage_cli::Estimator = parse(bin, args)?;
             let robot = c.robot.load()?;
             let est = c.estimator.build_for(&robot)?;
             let config = wrenchflow_estimator::EstimatorConfig { robot: c.robot.wire_name(&robot), id: c.estimator.id() };
-            tokio::spawn(wrenchflow_estimator::run(session, config, est, shutdown))
+            on_own_thread(bin, wrenchflow_estimator::run(session, config, est, shutdown))
         }
         "wrench-mapper" => {
             let c: stage_cli::WrenchMapper = parse(bin, args)?;
             let config = c.mapper.config(&c.robot_name)?;
-            tokio::spawn(wrenchflow_wrench_mapper::run(session, config, shutdown))
+            on_own_thread(bin, wrenchflow_wrench_mapper::run(session, config, shutdown))
         }
         "safety-monitor" => {
             let c: stage_cli::SafetyMonitor = parse(bin, args)?;
             let config = c.safety.resolve(&c.robot)?;
-            tokio::spawn(wrenchflow_safety_monitor::run(session, config, shutdown))
+            on_own_thread(bin, wrenchflow_safety_monitor::run(session, config, shutdown))
         }
         "force-controller" => {
             let c: stage_cli::ForceController = parse(bin, args)?;
             let robot = c.robot.load()?;
             let config = c.controller.build(&c.robot.wire_name(&robot))?;
-            tokio::spawn(wrenchflow_force_controller::run(session, config, robot, shutdown))
+            on_own_thread(bin, wrenchflow_force_controller::run(session, config, robot, shutdown))
         }
         other => anyhow::bail!("unknown stage {other}"),
-    })
+    }
 }
 
 impl InProcessGraph {
