@@ -275,7 +275,10 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         let first = wrench.lock().unwrap().iter().find(|r| r.id == standby && r.t_ns > t_kill).cloned().unwrap();
         fo_ms.push((first.t_ns - t_kill) as f64 / 1e6);
         fo_samples.push(first.seq as f64 - before as f64);
-        let sw = switches.lock().unwrap().iter().rev().find(|(_, s)| s.kind == SwitchKind::Failover as i32).cloned().unwrap().1;
+        // The ActiveEstimator report travels apart from the wrench stream: wait for it too.
+        let last_failover = || switches.lock().unwrap().iter().rev().find(|(_, s)| s.kind == SwitchKind::Failover as i32).map(|(_, s)| s.clone());
+        wait_until("the fail-over report", Duration::from_secs(2), || last_failover().is_some_and(|s| s.previous == active)).await;
+        let sw = last_failover().unwrap();
         assert_eq!((sw.previous.as_str(), sw.active.as_str()), (active.as_str(), standby), "fail-over {k}: {sw:?}");
         assert!(sw.detail.contains(&format!("liveliness token of {active} vanished")) || sw.detail.contains("missed its deadline"), "{}", sw.detail);
         // The killed one restarts and rejoins as a shadow.

@@ -158,6 +158,10 @@ struct SwitchLog {
     pending: Option<(Instant, String, SwitchKind, u64)>,
     swap_us: Vec<f64>,
     failover_us: Vec<f64>,
+    /// Late-but-kept events are logged at most once a second (a slow estimator without a
+    /// standby can be late many times a second; every one is counted in the status).
+    late_logged: Option<Instant>,
+    late_suppressed: u64,
 }
 
 impl SwitchLog {
@@ -175,7 +179,13 @@ impl SwitchLog {
             SwitchKind::Lost => tracing::error!(from = %sw.from, seq = sw.seq, "{text}"),
             SwitchKind::Start => tracing::info!(active = %sw.to, "{text}"),
             _ => {
-                tracing::warn!(active = %sw.from, seq = sw.seq, "{text}");
+                if self.late_logged.is_some_and(|t| t.elapsed() < Duration::from_secs(1)) {
+                    self.late_suppressed += 1;
+                } else {
+                    let more = std::mem::take(&mut self.late_suppressed);
+                    tracing::warn!(active = %sw.from, seq = sw.seq, suppressed = more, "{text}");
+                    self.late_logged = Some(Instant::now());
+                }
                 return Ok(());
             }
         }
@@ -278,6 +288,8 @@ pub async fn run(session: Session, config: MapperConfig, shutdown: CancellationT
         pending: None,
         swap_us: Vec::new(),
         failover_us: Vec::new(),
+        late_logged: None,
+        late_suppressed: 0,
     };
     let queryable = session
         .declare_queryable(swap_key.clone())
