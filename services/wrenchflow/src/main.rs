@@ -182,6 +182,11 @@ enum Command {
         /// adds it to M's diagonal).
         #[arg(long)]
         fit_armature: bool,
+        /// Width of the Coulomb term's tanh(q̇ / v_s) transition, rad/s: the velocity band in
+        /// which the friction goes from static to sliding (also the band over which the
+        /// estimators' stiction dead-zone fades out).
+        #[arg(long, default_value_t = wrenchflow_core::model::friction::DEFAULT_VELOCITY_SCALE)]
+        velocity_scale: f64,
     },
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
@@ -400,10 +405,10 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature } => {
+        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale } => {
             let robot = robot_args.load()?;
             let mut opts =
-                wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, fit_armature, ..Default::default() };
+                wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, fit_armature, velocity_scale, ..Default::default() };
             for j in &fix_gains {
                 if *j == 0 || *j > robot.model.nv {
                     anyhow::bail!("--fix-gains {j}: joints are 1..={}", robot.model.nv);
