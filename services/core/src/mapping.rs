@@ -85,6 +85,12 @@ pub fn wrench_from_tau(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig
 /// As [`wrench_from_tau`], by the MAP mapping of the module doc when `prior` is given (its
 /// `tau_sigma` must have one entry per joint; the diagnostics are J's all the same).
 pub fn wrench_from_tau_with(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig, prior: Option<&WrenchPrior>) -> MappedWrench {
+    map_tau(jacobian, tau_ext, config, prior, &[])
+}
+
+/// The mapping itself; with a prior, Σ_τ per joint is `prior.tau_sigma² + extra_std²`
+/// (`extra_std` empty: none), formed in place so the per-sample path does not allocate.
+fn map_tau(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig, prior: Option<&WrenchPrior>, extra_std: &[f64]) -> MappedWrench {
     let n = tau_ext.len();
     debug_assert_eq!(jacobian.len(), 6 * n);
     let mut jjt = Matrix6::<f64>::zeros();
@@ -111,15 +117,16 @@ pub fn wrench_from_tau_with(jacobian: &[f64], tau_ext: &[f64], config: &DampingC
     let sigma_max = s2_max.sqrt();
     if let Some(p) = prior {
         debug_assert_eq!(p.tau_sigma.len(), n);
+        let var = |j: usize| p.tau_sigma[j] * p.tau_sigma[j] + extra_std.get(j).map_or(0.0, |e| e * e);
         // A = J Σ_τ⁻¹ Jᵀ + Σ_f⁻¹, b = J Σ_τ⁻¹ τ.
         let mut a = Matrix6::<f64>::zeros();
         let mut b = Vector6::<f64>::zeros();
         for r in 0..6 {
             let row_r = &jacobian[r * n..(r + 1) * n];
-            b[r] = (0..n).map(|j| row_r[j] * tau_ext[j] / (p.tau_sigma[j] * p.tau_sigma[j])).sum();
+            b[r] = (0..n).map(|j| row_r[j] * tau_ext[j] / var(j)).sum();
             for c in r..6 {
                 let row_c = &jacobian[c * n..(c + 1) * n];
-                let v: f64 = (0..n).map(|j| row_r[j] * row_c[j] / (p.tau_sigma[j] * p.tau_sigma[j])).sum();
+                let v: f64 = (0..n).map(|j| row_r[j] * row_c[j] / var(j)).sum();
                 a[(r, c)] = v;
                 a[(c, r)] = v;
             }
@@ -272,19 +279,13 @@ pub fn wrench_sample_with(
     crate::msg::check_finite("jacobian", &ext.jacobian)?;
     crate::msg::check_finite("tau_ext", &ext.tau_ext)?;
     // Σ_τ: the model's σ and, where the estimator states one, its own (independent) σ.
-    let combined;
-    let prior = match prior {
-        Some(p) if ext.tau_ext_std.len() == n => {
-            crate::msg::check_finite("tau_ext_std", &ext.tau_ext_std)?;
-            combined = WrenchPrior {
-                tau_sigma: p.tau_sigma.iter().zip(&ext.tau_ext_std).map(|(a, b)| (a * a + b * b).sqrt()).collect(),
-                ..p.clone()
-            };
-            Some(&combined)
-        }
-        other => other,
+    let extra_std: &[f64] = if prior.is_some() && ext.tau_ext_std.len() == n {
+        crate::msg::check_finite("tau_ext_std", &ext.tau_ext_std)?;
+        &ext.tau_ext_std
+    } else {
+        &[]
     };
-    let mapped = wrench_from_tau_with(&ext.jacobian, &ext.tau_ext, config, prior);
+    let mapped = map_tau(&ext.jacobian, &ext.tau_ext, config, prior, extra_std);
     let wrench = if ext.has_wrench {
         crate::msg::check_len("wrench", &ext.wrench, 6)?;
         crate::msg::check_finite("wrench", &ext.wrench)?;
