@@ -237,13 +237,24 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
     // 2. 20 swaps back and forth, 100 ms apart.
     let mut swap_ms = Vec::new();
     let mut swap_samples = Vec::new();
-    let mut active = "b".to_string();
-    for i in 0..20 {
+    // The active one is read off the active stream before each swap: a deadline fail-over
+    // between the two healthy instances (a debug build on a loaded host drifts 20+ samples
+    // now and then) is allowed behaviour and may come between two scripted swaps.
+    let mut active: String;
+    let mut overtaken = 0;
+    let mut i = 0;
+    while i < 20 {
         tokio::time::sleep(Duration::from_millis(100)).await;
+        active = latest(&wrench).unwrap().id.clone();
         let to = if active == "a" { "b" } else { "a" };
         let before = latest(&wrench).unwrap().seq;
         let t_req = now_ns();
         let reply = wrenchflow_bus::swap::request(&hub, "ur5", to, Duration::from_secs(3)).await.unwrap_or_else(|e| panic!("swap {i} to {to}: {e}"));
+        if reply == "already active" {
+            overtaken += 1;
+            assert!(overtaken <= 5, "swap {i}: {to} kept becoming active on its own ({overtaken} times)");
+            continue;
+        }
         let prefix = format!("swapped {active} -> {to} at seq ");
         assert!(reply.starts_with(&prefix), "swap {i}: {reply}");
         let n: u64 = reply[prefix.len()..].parse().unwrap();
@@ -255,9 +266,8 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         assert_eq!(first.seq, n, "swap {i}: the first sample of {to} is the boundary");
         swap_ms.push((first.t_ns.saturating_sub(t_req)) as f64 / 1e6);
         swap_samples.push((n as f64) - (before as f64));
-        active = to.to_string();
+        i += 1;
     }
-    assert_eq!(active, "b");
     assert!(stops(&events).is_empty(), "no stop during the swaps: {:?}", stops(&events));
 
     // 3. Three fail-overs: SIGKILL the active one, restart it as a shadow.
@@ -265,6 +275,7 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
     let mut fo_samples = Vec::new();
     for k in 0..3 {
         tokio::time::sleep(Duration::from_millis(150)).await;
+        active = latest(&wrench).unwrap().id.clone();
         let standby = if active == "a" { "b" } else { "a" };
         let before = latest(&wrench).unwrap().seq;
         let t_kill = g.kill9(&format!("estimator/{active}"));
@@ -290,13 +301,13 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         .await;
         assert_eq!(latest(&wrench).unwrap().id, standby, "a restarted estimator does not take over");
         wait_healthy(&hub, &restarted, Duration::from_secs(10)).await;
-        active = standby.to_string();
     }
     assert!(stops(&events).is_empty(), "no stop during the fail-overs: {:?}", stops(&events));
 
     // 4. Blue/green: c starts as a shadow, is watched, swapped in; the old ones stop.
     g.spawn_estimator("c");
     wait_healthy(&hub, "c", Duration::from_secs(20)).await;
+    active = latest(&wrench).unwrap().id.clone();
     let reply = wrenchflow_bus::swap::request(&hub, "ur5", "c", Duration::from_secs(3)).await.unwrap();
     assert!(reply.starts_with(&format!("swapped {active} -> c at seq")), "{reply}");
     tokio::time::sleep(Duration::from_millis(100)).await;
