@@ -55,11 +55,7 @@ fn main() -> Result<(), String> {
         wrenchflow_core::identify::params::apply(&mut robot, &params)?;
     }
     let n = robot.model.nv;
-    let ropts = ReplayOptions {
-        drive_gains: Some(robot.config.joints.iter().map(|j| j.drive_gain).collect()),
-        expected_joints: Some(n),
-        robot: Some("robot".into()),
-    };
+    let ropts = ReplayOptions::for_robot(&robot, "robot");
     let mut source = ReplaySource::open(&input, ropts.clone()).map_err(|e| e.to_string())?;
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
     let mut params = EstimatorParams::for_rate(rate);

@@ -60,11 +60,7 @@ fn robot(name: &str) -> Robot {
 fn estimate(robot_name: &str, input: &Path, algorithm: &str, params: Option<EstimatorParams>) -> Vec<EstimateRow> {
     let robot = robot(robot_name);
     let n = robot.model.nv;
-    let opts = ReplayOptions {
-        drive_gains: Some(robot.config.joints.iter().map(|j| j.drive_gain).collect()),
-        expected_joints: Some(n),
-        robot: Some(robot_name.to_string()),
-    };
+    let opts = ReplayOptions::for_robot(&robot, robot_name);
     let mut source = ReplaySource::open(input, opts).unwrap();
     // As `estimate`: the nominal rate from the median period, rounded to mHz.
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;

@@ -36,11 +36,7 @@ fn file_free_algorithms() -> Vec<String> {
 /// `wrenchflow estimate`'s data path on a Panda recording, the estimator's steps timed.
 fn run_pipeline(robot: &Robot, input: &Path, name: &str) -> Result<EstimatorRun, String> {
     let n = robot.model.nv;
-    let opts = ReplayOptions {
-        drive_gains: Some(robot.config.joints.iter().map(|j| j.drive_gain).collect()),
-        expected_joints: Some(n),
-        robot: Some("panda".into()),
-    };
+    let opts = ReplayOptions::for_robot(&robot, "panda");
     let mut source = ReplaySource::open(input, opts).map_err(|e| e.to_string())?;
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
     let est = estimator::build(name, n, &EstimatorParams::for_rate(rate))?;

@@ -159,6 +159,7 @@ fn params_round_trip_and_apply_checks_joint_count() {
     p.joints[0].drive_gain = 7.25;
     p.joints[2].friction.coulomb_neg = 1.5;
     p.joints[3].armature = Some(0.3);
+    p.torque_lag_s = Some(0.007);
     p.payload = Some(Payload { mass: 0.4, com: [0.0, 0.0, 0.03], inertia: [[0.0; 3]; 3] });
     p.bodies = robot.model.inertias.iter().map(identify::BodyIdent::from_inertia).collect();
     p.bodies[5].mass = 0.25;
@@ -173,6 +174,8 @@ fn params_round_trip_and_apply_checks_joint_count() {
     identify::apply(&mut r, &back).unwrap();
     assert_eq!(r.config.joints[0].drive_gain, 7.25);
     assert_eq!(r.config.joints[2].friction.coulomb_neg, 1.5);
+    assert_eq!(r.config.torque_lag_s, 0.007);
+    assert_eq!(Params::from_robot(&r).torque_lag_s, Some(0.007));
     // Body 6 carries its identified mass plus the payload.
     assert!((r.model.inertias[5].mass - 0.65).abs() < 1e-12, "{}", r.model.inertias[5].mass);
 
@@ -183,6 +186,9 @@ fn params_round_trip_and_apply_checks_joint_count() {
     let mut wrong = back.clone();
     wrong.joints[1] = JointIdent { name: Some("elbow_joint".into()), ..wrong.joints[1].clone() };
     assert!(identify::apply(&mut r.clone(), &wrong).unwrap_err().contains("shoulder_lift_joint"));
+    let mut late = back.clone();
+    late.torque_lag_s = Some(0.5);
+    assert!(identify::apply(&mut r.clone(), &late).unwrap_err().contains("torque_lag_s"));
     let mut bad = back;
     bad.joints[0].drive_gain = f64::NAN;
     assert!(identify::apply(&mut r, &bad).is_err());

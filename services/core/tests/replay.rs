@@ -112,6 +112,37 @@ fn ur5_excerpt_replays_motor_currents_times_gains() {
     assert!(!src.next_sample(&mut out).unwrap());
 }
 
+/// With a torque lag the kinematic columns are delayed to the torque's instant, from past
+/// rows only; the torque, the current and the time stamps stay as recorded.
+#[test]
+fn torque_lag_delays_positions_and_velocities_not_the_torque() {
+    let path = fixture("ur5_standstill_ft_excerpt.csv");
+    let plain = Plain::read(&path);
+    let lag = 0.006; // 3/4 of the excerpt's 8 ms period
+    let mut src = ReplaySource::open(&path, ReplayOptions { torque_lag_s: lag, ..gains() }).unwrap();
+    let samples = drain(&mut src);
+    assert_eq!(samples.len(), 200);
+    for (k, s) in samples.iter().enumerate() {
+        assert_eq!(s.t, plain.get(k, "t"));
+        assert_eq!(s.current, plain.family(k, "i", 6));
+        if k == 0 {
+            assert_eq!(s.q, plain.family(0, "q", 6), "nothing before the first row: held");
+            continue;
+        }
+        let a = (s.t - lag - plain.get(k - 1, "t")) / (plain.get(k, "t") - plain.get(k - 1, "t"));
+        assert!((0.0..1.0).contains(&a), "row {k}: the lag is within one period here ({a})");
+        for (prefix, got) in [("q", &s.q), ("qd", &s.qd), ("q_target", &s.q_cmd), ("qd_target", &s.qd_cmd)] {
+            let (x0, x1) = (plain.family(k - 1, prefix, 6), plain.family(k, prefix, 6));
+            for j in 0..6 {
+                let want = x0[j] + a * (x1[j] - x0[j]);
+                assert!((got[j] - want).abs() <= 1e-12 * (1.0 + want.abs()), "row {k} {prefix}_{}: {} vs {want}", j + 1, got[j]);
+            }
+        }
+    }
+    let bad = ReplaySource::open(&path, ReplayOptions { torque_lag_s: -0.001, ..gains() });
+    assert!(input_error(bad).contains("torque_lag_s"));
+}
+
 #[test]
 fn panda_excerpt_replays_joint_torque_and_truth() {
     let path = fixture("panda_collision_pulse_excerpt.csv");

@@ -36,11 +36,7 @@ fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
     let mut robot = Robot::load("ur5").unwrap();
     apply(&mut robot, &Params::load(PARAMS).unwrap()).unwrap();
     let n = robot.model.nv;
-    let opts = ReplayOptions {
-        drive_gains: Some(robot.config.joints.iter().map(|j| j.drive_gain).collect()),
-        expected_joints: Some(n),
-        robot: Some("ur5".into()),
-    };
+    let opts = ReplayOptions::for_robot(&robot, "ur5");
     let mut source = ReplaySource::open(Path::new(INPUT), opts).unwrap();
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
     let est = estimator::build("momentum", n, &EstimatorParams::for_rate(rate)).unwrap();

@@ -51,9 +51,7 @@ impl BridgeArgs {
     pub fn build(&self, robot: &Robot, wire_name: &str) -> anyhow::Result<(DriveBridgeConfig, Box<dyn DriveSource>)> {
         let source: Box<dyn DriveSource> = match (&self.replay, &self.sim) {
             (Some(path), None) => {
-                let gains: Vec<f64> = robot.config.joints.iter().map(|j| j.drive_gain).collect();
-                let opts = ReplayOptions { drive_gains: Some(gains), expected_joints: Some(robot.model.nv), robot: Some(wire_name.to_string()) };
-                Box::new(ReplaySource::open(path, opts).map_err(|e| anyhow::anyhow!("{e}"))?)
+                Box::new(ReplaySource::open(path, ReplayOptions::for_robot(robot, wire_name)).map_err(|e| anyhow::anyhow!("{e}"))?)
             }
             (None, Some(spec)) => {
                 let mut scenario = Scenario::load(spec).map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -166,12 +166,7 @@ impl PipelineArgs {
 
 /// Opens a recording for the robot, as the drive bridge would.
 pub fn open_replay(robot: &Robot, wire_name: &str, path: &Path) -> anyhow::Result<ReplaySource> {
-    let opts = ReplayOptions {
-        drive_gains: Some(robot.config.joints.iter().map(|j| j.drive_gain).collect()),
-        expected_joints: Some(robot.model.nv),
-        robot: Some(wire_name.to_string()),
-    };
-    ReplaySource::open(path, opts).map_err(|e| anyhow::anyhow!("{e}"))
+    ReplaySource::open(path, ReplayOptions::for_robot(robot, wire_name)).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// The nominal rate of a source: the flag, or 1 / the median period.

@@ -187,6 +187,12 @@ enum Command {
         /// estimators' stiction dead-zone fades out).
         #[arg(long, default_value_t = wrenchflow_core::model::friction::DEFAULT_VELOCITY_SCALE)]
         velocity_scale: f64,
+        /// How late the drive's torque (current) is against its joint positions, s: the
+        /// recordings are aligned by it before the fit, and it goes into the params, so
+        /// every replay with them is aligned the same way [default: the robot's, 0 for
+        /// the presets]. `scripts/ur5_torque_lag.sh` chooses it for the UR5.
+        #[arg(long, value_name = "SECONDS")]
+        torque_lag: Option<f64>,
     },
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
@@ -405,10 +411,18 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale } => {
+        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale, torque_lag } => {
             let robot = robot_args.load()?;
             let mut opts =
-                wrenchflow_core::identify::IdentifyOptions { filter_hz, fit_payload: !no_payload, fit_bodies, fit_armature, velocity_scale, ..Default::default() };
+                wrenchflow_core::identify::IdentifyOptions {
+                filter_hz,
+                fit_payload: !no_payload,
+                fit_bodies,
+                fit_armature,
+                velocity_scale,
+                torque_lag_s: torque_lag,
+                ..Default::default()
+            };
             for j in &fix_gains {
                 if *j == 0 || *j > robot.model.nv {
                     anyhow::bail!("--fix-gains {j}: joints are 1..={}", robot.model.nv);
@@ -426,7 +440,7 @@ async fn main() -> anyhow::Result<()> {
             let cmd: Vec<String> = std::env::args().collect();
             report
                 .params
-                .save_with_header(&output, &format!("# Produced by: {}\n", cmd.join(" ")))
+                .save_with_header(&output, &format!("Produced by: {}\n", cmd.join(" ")))
                 .map_err(|e| anyhow::anyhow!(e))?;
             outln!("wrote {}", output.display());
         }

@@ -3,6 +3,7 @@
 
 use crate::msg::TorqueSource;
 
+pub mod align;
 pub mod csv_table;
 pub mod replay;
 pub use replay::{ReplayOptions, ReplaySource};

@@ -25,6 +25,22 @@ pub struct ReplayOptions {
     /// MCAP only: the robot whose `wf/{robot}/joint_state` to replay. `None` takes the
     /// only one in the file.
     pub robot: Option<String>,
+    /// CSV only: the drive's torque lags its positions by this much, s; q, q̇ and the
+    /// commanded q, q̇ are delayed to match (`align::delay`). MCAP recordings hold the drive
+    /// bridge's output, already aligned, and ignore it.
+    pub torque_lag_s: f64,
+}
+
+impl ReplayOptions {
+    /// What the robot's configuration says about its drives: gains, joint count, torque lag.
+    pub fn for_robot(robot: &crate::model::Robot, wire_name: &str) -> Self {
+        ReplayOptions {
+            drive_gains: Some(robot.config.joints.iter().map(|j| j.drive_gain).collect()),
+            expected_joints: Some(robot.model.nv),
+            robot: Some(wire_name.to_string()),
+            torque_lag_s: robot.config.torque_lag_s,
+        }
+    }
 }
 
 /// Ground truth of every sample, row-major.
@@ -199,6 +215,14 @@ impl ReplaySource {
 
         // qd: as recorded, else a backward difference of q over t (first row 0).
         let qd = if has_qd { qd } else { backward_difference(&t, &q, n) };
+        super::align::check_lag(opts.torque_lag_s).map_err(input)?;
+        let lag = opts.torque_lag_s;
+        let (q, qd, q_cmd, qd_cmd) = if lag > 0.0 {
+            let d = |x: &[f64]| super::align::delay(&t, x, n, lag);
+            (d(&q), d(&qd), d(&q_cmd), d(&qd_cmd))
+        } else {
+            (q, qd, q_cmd, qd_cmd)
+        };
         let (tau, torque_source) = if has_tau {
             (tau, TorqueSource::JointTorque)
         } else if let Some(g) = &gains {

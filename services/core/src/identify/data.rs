@@ -57,6 +57,14 @@ impl Recording {
         Ok(rec)
     }
 
+    /// Delays q and q̇ by the drive's torque lag (`drive::align`), as a replay does.
+    pub fn align_torque(&mut self, lag: f64) {
+        if lag > 0.0 {
+            self.q = crate::drive::align::delay(&self.t, &self.q, self.n, lag);
+            self.qd = crate::drive::align::delay(&self.t, &self.qd, self.n, lag);
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.t.len()
     }

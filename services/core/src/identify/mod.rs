@@ -77,6 +77,10 @@ pub struct IdentifyOptions {
     pub velocity_scale: f64,
     /// Reweighting passes.
     pub iterations: usize,
+    /// How late the torque (current) is against the positions, s: the recordings are
+    /// aligned by it before the fit (`drive::align`), and it is written into the params so
+    /// every replay of the robot is aligned the same way. `None`: the robot's own.
+    pub torque_lag_s: Option<f64>,
 }
 
 impl Default for IdentifyOptions {
@@ -95,11 +99,17 @@ impl Default for IdentifyOptions {
             fit_armature: false,
             velocity_scale: model::friction::DEFAULT_VELOCITY_SCALE,
             iterations: 3,
+            torque_lag_s: None,
         }
     }
 }
 
 impl IdentifyOptions {
+    /// The torque lag the recordings are aligned by: the option, else the robot's.
+    pub fn lag(&self, robot: &Robot) -> f64 {
+        self.torque_lag_s.unwrap_or(robot.config.torque_lag_s)
+    }
+
     fn check(&self, n: usize) -> Result<(), String> {
         let pos = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(format!("{name} = {v}: must be > 0")) };
         pos("filter_hz", self.filter_hz)?;
@@ -112,6 +122,9 @@ impl IdentifyOptions {
         }
         if let Some(r) = self.gain_prior_rel {
             pos("gain_prior_rel", r)?;
+        }
+        if let Some(lag) = self.torque_lag_s {
+            crate::drive::align::check_lag(lag)?;
         }
         let p = &self.body_prior;
         for (name, v) in [("body_prior.mass", p.mass), ("body_prior.h", p.h), ("body_prior.inertia", p.inertia)] {
@@ -535,7 +548,8 @@ pub fn load_inputs(robot: &Robot, inputs: &[PathBuf], opts: &IdentifyOptions) ->
     let mut prep = Prepared { n, ..Default::default() };
     let mut names = Vec::new();
     for (f, path) in inputs.iter().enumerate() {
-        let rec = Recording::from_csv(path, n)?;
+        let mut rec = Recording::from_csv(path, n)?;
+        rec.align_torque(opts.lag(robot));
         prepare(&rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
         names.push(rec.name);
     }
@@ -561,7 +575,9 @@ pub fn identify_recordings(robot: &Robot, recs: &[Recording], opts: &IdentifyOpt
             return Err(format!("{}: {} joints, robot `{}` has {}", rec.name, rec.n, robot.source, robot.n()));
         }
         rec.check()?;
-        prepare(rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
+        let mut rec = rec.clone();
+        rec.align_torque(opts.lag(robot));
+        prepare(&rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
     }
     let names: Vec<String> = recs.iter().map(|r| r.name.clone()).collect();
     identify_prepared(robot, &prep, &names, opts)
@@ -703,6 +719,8 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
 
     let mut params = Params::from_robot(&bare);
     params.robot = Some(robot.config.name.clone());
+    let lag = opts.lag(robot);
+    params.torque_lag_s = (lag > 0.0).then_some(lag);
     let mut gain_std = vec![None; n];
     let mut payload = [0.0; 4];
     let mut bodies: Vec<Inertia> = prior_model.inertias.clone();

@@ -2,6 +2,7 @@
 //!
 //! ```toml
 //! robot = "ur5"                       # informational: what they were identified for
+//! torque_lag_s = 0.004                # optional: the torque's lag against the positions, s
 //! [[joints]]                          # exactly one per moving joint, root to tool
 //! name = "shoulder_pan_joint"         # optional; checked against the robot when given
 //! drive_gain = 10.7                   # N·m/A
@@ -87,6 +88,10 @@ impl BodyIdent {
 pub struct Params {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot: Option<String>,
+    /// How late the drive's torque is against its positions, s, as identification assumed
+    /// it (`identify --torque-lag`): into the robot's `torque_lag_s`. Absent: 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub torque_lag_s: Option<f64>,
     pub joints: Vec<JointIdent>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub payload: Option<Payload>,
@@ -99,6 +104,7 @@ impl Params {
     pub fn from_robot(robot: &Robot) -> Params {
         Params {
             robot: Some(robot.config.name.clone()),
+            torque_lag_s: (robot.config.torque_lag_s != 0.0).then_some(robot.config.torque_lag_s),
             joints: robot
                 .config
                 .joints
@@ -149,6 +155,9 @@ impl Params {
 
     /// Checks every value on its own (not against a robot); messages name the field.
     pub fn validate(&self) -> Result<(), String> {
+        if let Some(lag) = self.torque_lag_s {
+            crate::drive::align::check_lag(lag)?;
+        }
         for (i, j) in self.joints.iter().enumerate() {
             if !j.drive_gain.is_finite() || j.drive_gain == 0.0 {
                 return Err(format!("joints[{i}].drive_gain = {}: must be finite and non-zero", j.drive_gain));
@@ -218,6 +227,7 @@ pub fn apply(robot: &mut Robot, params: &Params) -> Result<(), String> {
     if params.payload.is_some() {
         r.config.payload = params.payload;
     }
+    r.config.torque_lag_s = params.torque_lag_s.unwrap_or(0.0);
     if params.bodies.is_empty() {
         r.rebuild_model().map_err(|e| e.to_string())?;
     } else {

@@ -15,6 +15,8 @@
 //! current_limit = 10.0              # optional, no default
 //! friction = { coulomb_pos = 0.0, coulomb_neg = 0.0, viscous_pos = 0.0, viscous_neg = 0.0,
 //!              velocity_scale = 0.01, sigmoid = { phi1 = 0.5, phi2 = 5.0, phi3 = 0.04 } }
+//! torque_lag_s = 0.0                # optional: the drive's torque is this late against its
+//!                                   # positions, s (a replayed log is aligned, drive/align.rs)
 //! [payload]                         # optional, in the tool frame
 //! mass = 1.0
 //! com = [0.0, 0.0, 0.05]
@@ -63,6 +65,10 @@ pub struct RobotConfig {
     pub joints: Vec<JointParams>,
     #[serde(default)]
     pub payload: Option<Payload>,
+    /// How late the drive's measured torque (or current) is against its joint positions, s
+    /// (`identify --torque-lag`; 0: sampled together). See `drive::align`.
+    #[serde(default)]
+    pub torque_lag_s: f64,
 }
 
 /// Per-joint drive, friction and limit parameters.
@@ -196,6 +202,7 @@ impl Robot {
             gravity: default_gravity(),
             joints: Vec::new(),
             payload: None,
+            torque_lag_s: 0.0,
         };
         let mut robot = Robot {
             model: Model::from_urdf_str(xml, tool_frame)
@@ -217,6 +224,7 @@ impl Robot {
         let base = Model::from_urdf_str(&self.urdf_xml, &self.config.tool_frame).map_err(model_err)?;
         let n = base.nv;
         let cfg = &mut self.config;
+        crate::drive::align::check_lag(cfg.torque_lag_s).map_err(|m| field_err("torque_lag_s".into(), m))?;
         if cfg.joints.is_empty() {
             cfg.joints = vec![JointParams::default(); n];
         }
