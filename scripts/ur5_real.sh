@@ -33,7 +33,7 @@ if [ -z "$params" ]; then
   inputs=(); for f in "${tune[@]}"; do inputs+=("$data/$f.csv"); done
   # The options of the shipped services/core/robots/ur5_ntnu_params.toml (see its header).
   "$bin" identify --robot ur5 --input "${inputs[@]}" --fix-gains 1,2,3,4,5,6 --no-payload \
-    --fit-bodies --body-prior 0.5,0.1,1.0 --fit-armature --velocity-scale 0.06 ${IDENTIFY_EXTRA:-} -o "$params" >"$out/identify.log"
+    --fit-bodies --body-prior 0.5,0.1,1.0 --fit-armature --velocity-scale 0.06 --velocity-timing at-sample ${IDENTIFY_EXTRA:-} -o "$params" >"$out/identify.log"
 fi
 
 score() {  # input estimate -> "moving_ours moving_ur still_ours still_ur n_moving n_still"

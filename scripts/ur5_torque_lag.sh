@@ -16,7 +16,7 @@ lags=("$@"); [ ${#lags[@]} -gt 0 ] || lags=(0 0.002 0.004 0.006 0.008 0.010)
 best=""; best_c=""
 printf '%-8s %10s   %s\n' lag_s tune_crit 'check moving |F| RMSE (no7 no9_nodist test F/T file)'
 for lag in "${lags[@]}"; do
-  IDENTIFY_EXTRA="--torque-lag $lag" OUT="$out/lag_$lag" "$here/scripts/ur5_real.sh" >"$out/lag_$lag.txt"
+  IDENTIFY_EXTRA="${IDENTIFY_EXTRA:-} --torque-lag $lag" OUT="$out/lag_$lag" "$here/scripts/ur5_real.sh" >"$out/lag_$lag.txt"
   crit=$(awk '$1 == "tune" { s += $3 * $3; n++ } END { printf "%.3f", sqrt(s / n) }' "$out/lag_$lag.txt")
   check=$(awk '$1 == "check" { printf "%s ", $3 }' "$out/lag_$lag.txt")
   printf '%-8s %10s   %s\n' "$lag" "$crit" "$check"

@@ -193,6 +193,12 @@ enum Command {
         /// the presets]. `scripts/ur5_torque_lag.sh` chooses it for the UR5.
         #[arg(long, value_name = "SECONDS")]
         torque_lag: Option<f64>,
+        /// What the recordings' joint velocity is: `backward-difference` (the mean over the
+        /// last period, the simulator's) or `at-sample` (the controller's velocity at the
+        /// sample time, the UR's); goes into the params for the momentum observer
+        /// [default: the robot's, backward-difference for the presets].
+        #[arg(long, value_name = "TIMING")]
+        velocity_timing: Option<wrenchflow_core::model::VelocityTiming>,
     },
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
@@ -411,7 +417,7 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale, torque_lag } => {
+        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale, torque_lag, velocity_timing } => {
             let robot = robot_args.load()?;
             let mut opts =
                 wrenchflow_core::identify::IdentifyOptions {
@@ -421,6 +427,7 @@ async fn main() -> anyhow::Result<()> {
                 fit_armature,
                 velocity_scale,
                 torque_lag_s: torque_lag,
+                velocity_timing,
                 ..Default::default()
             };
             for j in &fix_gains {

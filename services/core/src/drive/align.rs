@@ -2,17 +2,18 @@
 //!
 //! # Why
 //!
-//! The momentum observer pairs p_k − p_{k−1} with the previous sample's τ − β, which is
-//! right when q̇ is a backward difference sampled with τ (the simulator). A real drive log
-//! need not be: on the NTNU UR5's RTDE log the current is best paired with the positions
-//! of about 7 ms (nearly a 125 Hz cycle) earlier (`identify --torque-lag`, chosen on the
+//! The momentum observer pairs p_k − p_{k−1} with the torque over the same period (the
+//! previous sample's for a backward-difference q̇, the trapezoid for a q̇ taken at the
+//! sample, `model::VelocityTiming`). That assumes the drive samples its torque with its
+//! positions. A real drive log need not: on the NTNU UR5's RTDE log the current is best
+//! paired with the positions of about 3 ms earlier (`identify --torque-lag`, chosen on the
 //! free-motion tune files by `scripts/ur5_torque_lag.sh`). The offline fit hardly sees
 //! this, because it low-passes everything at 4 Hz. A causal observer does: it integrates
 //! τ against Δp, so a torque that is late by d reads as a phantom d·dτ/dt. When a joint
 //! starts or stops accelerating hard, that phantom is 10–20 N·m (60–150 N at the tool).
-//! It was most of the false stops on the fastest free-motion file (`movement_no4_acc`:
-//! 12 → 2).
-//!
+//! On the fastest free-motion file (`movement_no4_acc`, params from the tune split) the
+//! false stops go 12 → 4 with the trapezoid and → 2 with the lag as well.
+
 //! # What this does
 //!
 //! The kinematic signals (q, q̇, and the commanded ones) are delayed by the lag, so each row

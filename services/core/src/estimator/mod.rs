@@ -150,6 +150,9 @@ pub struct EstimatorParams {
     pub model: Option<std::path::PathBuf>,
     /// Noise calibration of a filter (`ckf`, `akf`), from `wrenchflow calibrate`.
     pub calibration: Option<std::path::PathBuf>,
+    /// What the drive's q̇ is (`momentum`: how Δp is paired with τ over a period); the
+    /// robot's `velocity_timing`.
+    pub velocity_timing: crate::model::VelocityTiming,
 }
 
 impl EstimatorParams {
@@ -168,6 +171,7 @@ impl EstimatorParams {
             switch_sigma: 6.0,
             model: None,
             calibration: None,
+            velocity_timing: Default::default(),
         }
     }
 }

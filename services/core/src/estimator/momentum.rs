@@ -11,7 +11,11 @@
 //! the motion (no joint acceleration needed). The integral uses the actual sample
 //! spacing. Discretely, p_k − p_{k−1} (p from the backward-difference q̇ the drives
 //! report) is the impulse of the torques over the previous period, so it is paired with
-//! the previous sample's τ − β: the residual stays exact to the sample.
+//! the previous sample's τ − β: the residual stays exact to the sample. A drive whose q̇ is
+//! the value at the sample (`VelocityTiming::AtSample`, the UR's) gets the trapezoid of
+//! the two samples' τ − β instead: Δp is then the impulse over [t_{k−1}, t_k], whatever
+//! the spacing (on the sims the trapezoid would cost 0.04 N |F| on sinusoidal_wrench, on
+//! the NTNU UR5's logs, which drop rows, the midpoint rule costs 1 N on the tune files).
 //!
 //! # Why it is not enough on its own
 //!
@@ -158,6 +162,8 @@ pub struct MomentumObserver {
     /// Fast mode until this time.
     fast_until: f64,
     switches: u64,
+    /// The drive's q̇ is its value at the sample (`VelocityTiming::AtSample`): trapezoid.
+    at_sample: bool,
 }
 
 impl MomentumObserver {
@@ -174,6 +180,7 @@ impl MomentumObserver {
             switch_sigma: f64::INFINITY,
             model: None,
             calibration: None,
+            velocity_timing: Default::default(),
         };
         Self::with_params(n, &p)
     }
@@ -213,6 +220,7 @@ impl MomentumObserver {
             t0: 0.0,
             fast_until: f64::NEG_INFINITY,
             switches: 0,
+            at_sample: p.velocity_timing == crate::model::VelocityTiming::AtSample,
         })
     }
 
@@ -273,6 +281,12 @@ impl Estimator for MomentumObserver {
             Some(prev) => Some((x.t - prev).max(0.0)),
         };
         if let Some(dt) = dt {
+            if self.at_sample {
+                // Δp over [t_{k−1}, t_k]: the trapezoid of the two samples' torques.
+                for i in 0..self.n {
+                    self.u_prev[i] = 0.5 * (self.u_prev[i] + self.u[i]);
+                }
+            }
             self.out_stage.step(x.momentum, &self.u_prev, dt);
             if let Some(fast) = &mut self.fast {
                 fast.step(x.momentum, &self.u_prev, dt);
@@ -393,6 +407,39 @@ mod tests {
         let rows = run(&mut slow, 10.0, 1.0);
         let slow90 = rows.iter().find(|r| r.0 >= 0.5 && r.1 >= 9.0).unwrap().0 - 0.5;
         assert!(slow90 > 0.025, "{slow90}");
+    }
+
+    /// A unit mass under τ = 2 + 3t (no external torque) whose q̇ is the exact velocity at
+    /// each sample, on uneven rows (8 and 24 ms, as the NTNU logs): `AtSample` integrates by
+    /// the trapezoid, exact for a linear τ, so the residual stays at zero; pairing with the
+    /// previous sample's τ (right for a backward difference) reads a phantom ≈ 3·Δt/2.
+    #[test]
+    fn at_sample_velocity_is_integrated_by_the_trapezoid_on_uneven_rows() {
+        let residual = |timing: crate::model::VelocityTiming| {
+            let params = EstimatorParams { velocity_timing: timing, switch_sigma: f64::INFINITY, ..EstimatorParams::for_rate(125.0) };
+            let mut est = MomentumObserver::with_params(1, &params).unwrap();
+            let (zeros, mass, jac) = ([0.0], [1.0], [0.0; 6]);
+            let mut out = EstimatorOutput::new(1);
+            let (mut t, mut worst) = (0.0f64, 0.0f64);
+            for k in 0..200 {
+                let tau = [2.0 + 3.0 * t];
+                let p = [2.0 * t + 1.5 * t * t]; // ∫τ dt: the momentum at t exactly
+                est.step(&input(t, &tau, &p, &zeros, &mass, &jac), &mut out);
+                if k == 0 {
+                    // The quasi-static start assumes rest (r = −τ): start from r = 0 instead.
+                    est.out_stage.seed(0, p[0], 0.0);
+                }
+                if k > 0 {
+                    worst = worst.max(out.tau_ext[0].abs());
+                }
+                t += if k % 2 == 0 { 0.024 } else { 0.008 };
+            }
+            worst
+        };
+        let trap = residual(crate::model::VelocityTiming::AtSample);
+        let mid = residual(crate::model::VelocityTiming::BackwardDifference);
+        assert!(trap < 1e-9, "trapezoid residual {trap}");
+        assert!(mid > 0.01, "midpoint pairing should read a phantom here, got {mid}");
     }
 
     #[test]

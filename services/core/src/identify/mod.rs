@@ -81,6 +81,9 @@ pub struct IdentifyOptions {
     /// aligned by it before the fit (`drive::align`), and it is written into the params so
     /// every replay of the robot is aligned the same way. `None`: the robot's own.
     pub torque_lag_s: Option<f64>,
+    /// What the recordings' q̇ is, written into the params for the estimators (the fit
+    /// itself low-passes at `filter_hz` and is indifferent to it). `None`: the robot's.
+    pub velocity_timing: Option<crate::model::VelocityTiming>,
 }
 
 impl Default for IdentifyOptions {
@@ -100,6 +103,7 @@ impl Default for IdentifyOptions {
             velocity_scale: model::friction::DEFAULT_VELOCITY_SCALE,
             iterations: 3,
             torque_lag_s: None,
+            velocity_timing: None,
         }
     }
 }
@@ -721,6 +725,9 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     params.robot = Some(robot.config.name.clone());
     let lag = opts.lag(robot);
     params.torque_lag_s = (lag > 0.0).then_some(lag);
+    if opts.velocity_timing.is_some() {
+        params.velocity_timing = opts.velocity_timing;
+    }
     let mut gain_std = vec![None; n];
     let mut payload = [0.0; 4];
     let mut bodies: Vec<Inertia> = prior_model.inertias.clone();

@@ -3,6 +3,7 @@
 //! ```toml
 //! robot = "ur5"                       # informational: what they were identified for
 //! torque_lag_s = 0.004                # optional: the torque's lag against the positions, s
+//! velocity_timing = "at_sample"       # optional: what the drive's q̇ is (default backward_difference)
 //! [[joints]]                          # exactly one per moving joint, root to tool
 //! name = "shoulder_pan_joint"         # optional; checked against the robot when given
 //! drive_gain = 10.7                   # N·m/A
@@ -92,6 +93,10 @@ pub struct Params {
     /// it (`identify --torque-lag`): into the robot's `torque_lag_s`. Absent: 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub torque_lag_s: Option<f64>,
+    /// What the recordings' q̇ is (`identify --velocity-timing`): into the robot's
+    /// `velocity_timing`. Absent: the robot's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_timing: Option<crate::model::VelocityTiming>,
     pub joints: Vec<JointIdent>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub payload: Option<Payload>,
@@ -105,6 +110,7 @@ impl Params {
         Params {
             robot: Some(robot.config.name.clone()),
             torque_lag_s: (robot.config.torque_lag_s != 0.0).then_some(robot.config.torque_lag_s),
+            velocity_timing: (robot.config.velocity_timing != Default::default()).then_some(robot.config.velocity_timing),
             joints: robot
                 .config
                 .joints
@@ -228,6 +234,9 @@ pub fn apply(robot: &mut Robot, params: &Params) -> Result<(), String> {
         r.config.payload = params.payload;
     }
     r.config.torque_lag_s = params.torque_lag_s.unwrap_or(0.0);
+    if let Some(v) = params.velocity_timing {
+        r.config.velocity_timing = v;
+    }
     if params.bodies.is_empty() {
         r.rebuild_model().map_err(|e| e.to_string())?;
     } else {

@@ -17,6 +17,7 @@
 //!              velocity_scale = 0.01, sigmoid = { phi1 = 0.5, phi2 = 5.0, phi3 = 0.04 } }
 //! torque_lag_s = 0.0                # optional: the drive's torque is this late against its
 //!                                   # positions, s (a replayed log is aligned, drive/align.rs)
+//! velocity_timing = "backward_difference"  # or "at_sample": what the drive's q̇ is
 //! [payload]                         # optional, in the tool frame
 //! mass = 1.0
 //! com = [0.0, 0.0, 0.05]
@@ -69,8 +70,36 @@ pub struct RobotConfig {
     /// (`identify --torque-lag`; 0: sampled together). See `drive::align`.
     #[serde(default)]
     pub torque_lag_s: f64,
+    #[serde(default)]
+    pub velocity_timing: VelocityTiming,
 }
 
+/// What a drive's reported joint velocity q̇_k is, which decides how a momentum observer
+/// pairs the momentum change p_k − p_{k−1} with the torque over that period.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VelocityTiming {
+    /// (q_k − q_{k−1}) / Δt, the mean over the last period (the simulator; most drives'
+    /// encoder difference). It belongs half a period back, so Δp_k is the impulse over a
+    /// period centred on t_{k−1}, and the previous sample's torque is the exact pairing.
+    #[default]
+    BackwardDifference,
+    /// The velocity at t_k itself (an observer or filter in the controller, e.g. the UR's
+    /// `actual_qd`). Δp_k is then the impulse over [t_{k−1}, t_k]: the trapezoid of the two
+    /// samples' torques, right for any spacing (the NTNU logs drop rows: 8 and 24 ms).
+    AtSample,
+}
+
+impl std::str::FromStr for VelocityTiming {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.replace('-', "_").as_str() {
+            "backward_difference" => Ok(VelocityTiming::BackwardDifference),
+            "at_sample" => Ok(VelocityTiming::AtSample),
+            _ => Err(format!("velocity timing {s:?}: backward-difference or at-sample")),
+        }
+    }
+}
 /// Per-joint drive, friction and limit parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -203,6 +232,7 @@ impl Robot {
             joints: Vec::new(),
             payload: None,
             torque_lag_s: 0.0,
+            velocity_timing: VelocityTiming::default(),
         };
         let mut robot = Robot {
             model: Model::from_urdf_str(xml, tool_frame)

@@ -28,7 +28,7 @@ pub mod spatial;
 pub mod urdf;
 
 pub use forward_dynamics::{forward_dynamics, forward_dynamics_with_external};
-pub use config::{ConfigError, JointParams, Robot, RobotConfig, PRESETS};
+pub use config::{ConfigError, JointParams, Robot, RobotConfig, VelocityTiming, PRESETS};
 pub use coriolis::{coriolis_matrix, coriolis_transpose_times_qd};
 pub use crba::crba;
 pub use friction::{friction_torque, Friction, Sigmoid};
