@@ -190,7 +190,7 @@ enum Command {
         /// How late the drive's torque (current) is against its joint positions, s: the
         /// recordings are aligned by it before the fit, and it goes into the params, so
         /// every replay with them is aligned the same way [default: the robot's, 0 for
-        /// the presets]. `scripts/ur5_torque_lag.sh` chooses it for the UR5.
+        /// the presets]. `scripts/ur5_sweep.sh --torque-lag ...` chose it for the UR5.
         #[arg(long, value_name = "SECONDS")]
         torque_lag: Option<f64>,
         /// What the recordings' joint velocity is: `backward-difference` (the mean over the
@@ -199,6 +199,11 @@ enum Command {
         /// [default: the robot's, backward-difference for the presets].
         #[arg(long, value_name = "TIMING")]
         velocity_timing: Option<wrenchflow_core::model::VelocityTiming>,
+        /// How far a joint moves after leaving rest before its friction is the sliding
+        /// model's, rad: the stiction dead-zone keeps part of its band over this distance
+        /// (written into the params, not fitted; 0: none).
+        #[arg(long, value_name = "RAD", default_value_t = 0.0)]
+        breakaway_distance: f64,
     },
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
@@ -417,7 +422,7 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale, torque_lag, velocity_timing } => {
+        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale, torque_lag, velocity_timing, breakaway_distance } => {
             let robot = robot_args.load()?;
             let mut opts =
                 wrenchflow_core::identify::IdentifyOptions {
@@ -428,6 +433,7 @@ async fn main() -> anyhow::Result<()> {
                 velocity_scale,
                 torque_lag_s: torque_lag,
                 velocity_timing,
+                breakaway_distance,
                 ..Default::default()
             };
             for j in &fix_gains {

@@ -7,7 +7,7 @@
 //! sample, `model::VelocityTiming`). That assumes the drive samples its torque with its
 //! positions. A real drive log need not: on the NTNU UR5's RTDE log the current is best
 //! paired with the positions of about 3 ms earlier (`identify --torque-lag`, chosen on the
-//! free-motion tune files by `scripts/ur5_torque_lag.sh`). The offline fit hardly sees
+//! free-motion tune files by `scripts/ur5_sweep.sh --torque-lag`). The offline fit hardly sees
 //! this, because it low-passes everything at 4 Hz. A causal observer does: it integrates
 //! τ against Δp, so a torque that is late by d reads as a phantom d·dτ/dt. When a joint
 //! starts or stops accelerating hard, that phantom is 10–20 N·m (60–150 N at the tool).

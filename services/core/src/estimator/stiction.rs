@@ -25,7 +25,7 @@
 //!
 //! with w(q̇) = 1 − |tanh(q̇ / v_s)| (v_s the friction model's own tanh scale), so the band is
 //! full at rest and vanishes once the joint slides and the model's friction sign is right:
-//! a moving joint's estimate is untouched. The band is the friction *uncertainty*; the
+//! a moving joint's estimate is untouched (after its breakaway distance, below). The band is the friction *uncertainty*; the
 //! default fraction 1/√3 makes it its 1-σ (friction uniform over ±F_c), a choice, not a fit:
 //! a push smaller than ~F_c/√3 on a joint at rest is not distinguishable from the friction
 //! it holds, and is reported as zero there; larger pushes are reported less that margin.
@@ -34,6 +34,18 @@
 //! It also publishes the friction's uncertainty as `tau_ext_std`: √(σ_inner² + σ_s²),
 //! σ_s = (F_c⁺ + F_c⁻)/2 / √3 · w(q̇) (uniform over the band, whatever `fraction` is), so the
 //! MAP wrench mapping (`mapping::WrenchPrior`) trusts a joint at rest less than a sliding one.
+//!
+//! # After breakaway
+//!
+//! A joint that starts to move does not switch to its sliding friction at once: on the NTNU
+//! UR5 the residual of a joint leaving rest stays off by up to ~F_c for a few hundredths of
+//! a radian (joint 2 of `movement_no1` at t 8.3 s: +12 N·m while it speeds up to
+//! 0.3 rad/s), which made phantom forces of 40–80 N at every motion onset of the fast
+//! files. So the band also has a memory of where the joint last stood still: with
+//! `breakaway_distance` d > 0, w = max(1 − |tanh(q̇ / v_s)|, exp(−|q − q_rest| / d)), q_rest
+//! the position of the joint's last sample with |q̇| < v_s (none before the first: a stream
+//! that starts mid-motion has no memory). A push in the first few d after a start is
+//! reported less the band, as at rest; one further along the path is untouched.
 //!
 //! The dead-zone acts on the published τ_ext only (the wrapped observer's state is not
 //! touched, so it stays exact); a wrapped estimator's direct wrench, if any, is dropped so
@@ -53,6 +65,10 @@ pub struct StictionDeadband {
     /// fraction · F_c⁻.
     band_neg: Vec<f64>,
     velocity_scale: Vec<f64>,
+    /// Friction's breakaway distance per joint (0: no memory).
+    breakaway: Vec<f64>,
+    /// Position of each joint's last sample at rest (NaN: not seen at rest yet).
+    q_rest: Vec<f64>,
     /// (F_c⁺ + F_c⁻)/2 / √3: the 1-σ of a friction uniform over the band, at rest.
     rest_std: Vec<f64>,
     /// Whether the inner estimator published its own tau_ext_std on the last step.
@@ -95,6 +111,8 @@ impl StictionDeadband {
             band_pos: friction.iter().map(|f| fraction * f.coulomb_pos).collect(),
             band_neg: friction.iter().map(|f| fraction * f.coulomb_neg).collect(),
             velocity_scale: friction.iter().map(|f| f.velocity_scale).collect(),
+            breakaway: friction.iter().map(|f| f.breakaway_distance).collect(),
+            q_rest: vec![f64::NAN; n],
             rest_std: friction.iter().map(|f| 0.5 * (f.coulomb_pos + f.coulomb_neg) * DEFAULT_FRACTION).collect(),
             inner_has_std: false,
             spare: Vec::with_capacity(n),
@@ -118,11 +136,21 @@ impl StictionDeadband {
         Ok(Box::new(Self::new(inner, friction, fraction)?.with_rest_sigma(rest_sigma)?))
     }
 
-    /// The band (below, above zero) of joint `j` at velocity `qd`.
+    /// The weight of joint `j`'s band (1 at rest, 0 sliding) at position `q`, velocity
+    /// `qd`, updating its memory of where it last stood still.
     #[inline]
-    pub fn band(&self, j: usize, qd: f64) -> (f64, f64) {
-        let w = 1.0 - (qd / self.velocity_scale[j]).tanh().abs();
-        (self.band_pos[j] * w, self.band_neg[j] * w)
+    fn weight(&mut self, j: usize, q: f64, qd: f64) -> f64 {
+        let vs = self.velocity_scale[j];
+        if qd.abs() < vs {
+            self.q_rest[j] = q;
+        }
+        let w = 1.0 - (qd / vs).tanh().abs();
+        let d = self.breakaway[j];
+        if d > 0.0 && self.q_rest[j].is_finite() {
+            w.max((-(q - self.q_rest[j]).abs() / d).exp())
+        } else {
+            w
+        }
     }
 }
 
@@ -148,6 +176,7 @@ impl Estimator for StictionDeadband {
     }
     fn reset(&mut self) {
         self.inner.reset();
+        self.q_rest.fill(f64::NAN);
     }
     // A wrapper must not hide the inner estimator's input checks.
     fn check_input(&self, input: &EstimatorInput<'_>) -> Result<(), String> {
@@ -173,9 +202,8 @@ impl Estimator for StictionDeadband {
         let std = out.tau_ext_std.as_mut().expect("set above");
         for j in 0..n {
             // τ_ext ∈ [r − F_c⁻, r + F_c⁺] at rest: below zero by up to b⁺, above by up to b⁻.
-            let (b_pos, b_neg) = self.band(j, input.qd[j]);
-            out.tau_ext[j] = dead_zone(out.tau_ext[j], b_pos, b_neg);
-            let w = 1.0 - (input.qd[j] / self.velocity_scale[j]).tanh().abs();
+            let w = self.weight(j, input.q[j], input.qd[j]);
+            out.tau_ext[j] = dead_zone(out.tau_ext[j], self.band_pos[j] * w, self.band_neg[j] * w);
             let s = self.rest_std[j] * w;
             std[j] = (std[j] * std[j] + s * s).sqrt();
         }
@@ -258,6 +286,42 @@ mod tests {
         est.step(&input(&[0.0, 0.0], &[0.0, 0.0], &z, &m, &jac), &mut out);
         let std = out.tau_ext_std.clone().unwrap();
         assert!((std[0] - 4.0).abs() < 1e-12 && (std[1] - 4.5 * DEFAULT_FRACTION).abs() < 1e-12, "{std:?}");
+    }
+
+    #[test]
+    fn band_fades_over_the_breakaway_distance_after_a_start() {
+        // F_c = 3 both ways, band 0.5·3 = 1.5, v_s 0.01, breakaway 0.02 rad; r = 4 throughout.
+        let f = Friction { coulomb_pos: 3.0, coulomb_neg: 3.0, velocity_scale: 0.01, breakaway_distance: 0.02, ..Default::default() };
+        let mut est = StictionDeadband::new(Box::new(Echo(1)), &[f], 0.5).unwrap();
+        let (z, m, jac) = ([0.0], [0.0], [0.0; 6]);
+        let mut out = EstimatorOutput::new(1);
+        // Steps once at (q, q̇); returns the published τ_ext (σ left in `out`).
+        let at = |est: &mut StictionDeadband, out: &mut EstimatorOutput, q: f64, qd: f64| {
+            est.step(&EstimatorInput { q: &[q], ..input(&[4.0], &[qd], &z, &m, &jac) }, out);
+            out.tau_ext[0]
+        };
+        // Mid-motion from the first sample: no memory, the sliding joint is untouched.
+        assert!((at(&mut est, &mut out, 0.3, 0.1) - 4.0).abs() < 1e-7);
+        // At rest at q = 0.5, then sliding at 10·v_s: the band is e^(−Δq/d) of itself.
+        assert_eq!(at(&mut est, &mut out, 0.5, 0.0), 2.5);
+        for dq in [0.005, 0.02, 0.1] {
+            let want = 4.0 - 1.5 * (-dq / 0.02f64).exp();
+            let got = at(&mut est, &mut out, 0.5 + dq, 0.1);
+            assert!((got - want).abs() < 1e-7, "Δq {dq}: {got} vs {want}");
+        }
+        // σ follows the same weight: (3 + 3)/2/√3 · e^(−5) after 0.1 rad.
+        let std = out.tau_ext_std.as_ref().unwrap()[0];
+        assert!((std - 3.0 * DEFAULT_FRACTION * (-5.0f64).exp()).abs() < 1e-7, "{std}");
+        // Either direction counts, and a reset forgets where the joint stood.
+        assert!((at(&mut est, &mut out, 0.5 - 0.02, -0.1) - (4.0 - 1.5 * (-1.0f64).exp())).abs() < 1e-7);
+        est.reset();
+        assert!((at(&mut est, &mut out, 0.5, 0.1) - 4.0).abs() < 1e-7);
+        // Without a breakaway distance the band is gone once the joint slides.
+        let g = Friction { breakaway_distance: 0.0, ..f };
+        let mut est = StictionDeadband::new(Box::new(Echo(1)), &[g], 0.5).unwrap();
+        at(&mut est, &mut out, 0.5, 0.0);
+        assert!((at(&mut est, &mut out, 0.505, 0.1) - 4.0).abs() < 1e-7);
+        assert!(Friction { breakaway_distance: -1.0, ..f }.validate().unwrap_err().contains("breakaway_distance"));
     }
 
     #[test]

@@ -75,6 +75,9 @@ pub struct IdentifyOptions {
     pub fit_armature: bool,
     /// tanh transition of the Coulomb term written into the params, rad/s.
     pub velocity_scale: f64,
+    /// Friction's breakaway distance written into the params, rad (the stiction
+    /// dead-zone's memory after a start; not fitted, 0: none).
+    pub breakaway_distance: f64,
     /// Reweighting passes.
     pub iterations: usize,
     /// How late the torque (current) is against the positions, s: the recordings are
@@ -101,6 +104,7 @@ impl Default for IdentifyOptions {
             body_prior: BodyPrior { mass: 0.5, h: 0.05, inertia: 0.01 },
             fit_armature: false,
             velocity_scale: model::friction::DEFAULT_VELOCITY_SCALE,
+            breakaway_distance: 0.0,
             iterations: 3,
             torque_lag_s: None,
             velocity_timing: None,
@@ -118,6 +122,9 @@ impl IdentifyOptions {
         let pos = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(format!("{name} = {v}: must be > 0")) };
         pos("filter_hz", self.filter_hz)?;
         pos("velocity_scale", self.velocity_scale)?;
+        if !(self.breakaway_distance.is_finite() && self.breakaway_distance >= 0.0) {
+            return Err(format!("breakaway_distance = {}: must be finite and >= 0", self.breakaway_distance));
+        }
         if !(self.min_speed.is_finite() && self.min_speed >= 0.0) || !(self.trim_s.is_finite() && self.trim_s >= 0.0) {
             return Err("min_speed and trim_s must be finite and >= 0".into());
         }
@@ -748,6 +755,7 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
                 let f = &mut params.joints[j].friction;
                 *[&mut f.coulomb_pos, &mut f.coulomb_neg, &mut f.viscous_pos, &mut f.viscous_neg][p] = v.max(0.0);
                 f.velocity_scale = opts.velocity_scale;
+                f.breakaway_distance = opts.breakaway_distance;
             }
             Kind::Armature(j) => params.joints[j].armature = Some(v),
             Kind::Payload(p) => payload[p] = v,

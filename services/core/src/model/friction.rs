@@ -42,6 +42,15 @@ pub struct Friction {
     /// Optional sigmoid (Gaz et al. 2019) term; `stribeck` is accepted as an alias.
     #[serde(default, alias = "stribeck")]
     pub sigmoid: Option<Sigmoid>,
+    /// How far a joint moves after leaving rest before its friction is the sliding model's,
+    /// rad (or m); 0: at once. Not part of the torque model: the stiction dead-zone keeps
+    /// part of its band over this distance (`estimator::stiction`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub breakaway_distance: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for Friction {
@@ -53,6 +62,7 @@ impl Default for Friction {
             viscous_neg: 0.0,
             velocity_scale: DEFAULT_VELOCITY_SCALE,
             sigmoid: None,
+            breakaway_distance: 0.0,
         }
     }
 }
@@ -90,6 +100,9 @@ impl Friction {
             if !v.is_finite() || v < 0.0 {
                 return Err(format!("{name} = {v}: must be finite and >= 0"));
             }
+        }
+        if !(self.breakaway_distance.is_finite() && self.breakaway_distance >= 0.0) {
+            return Err(format!("breakaway_distance = {}: must be finite and >= 0", self.breakaway_distance));
         }
         if !self.velocity_scale.is_finite() || self.velocity_scale <= 0.0 {
             return Err(format!("velocity_scale = {}: must be finite and > 0", self.velocity_scale));
