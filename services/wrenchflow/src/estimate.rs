@@ -14,7 +14,7 @@ use wrenchflow_dynamics::DynamicsArgs;
 use wrenchflow_estimator::EstimatorArgs;
 
 /// Estimator and filter flags of `estimate` and `run`.
-#[derive(clap::Args, Clone, Debug, Default, PartialEq)]
+#[derive(clap::Args, Clone, Debug, PartialEq)]
 pub struct PipelineArgs {
     /// Estimator algorithm (direct, momentum, ...).
     #[arg(long, default_value = "momentum")]
@@ -96,6 +96,26 @@ pub fn mapper_flags(prior: Option<&WrenchPrior>) -> Vec<String> {
     let Some(p) = prior else { return Vec::new() };
     let sig: Vec<String> = p.tau_sigma.iter().map(|s| format!("{s}")).collect();
     vec!["--wrench-prior".into(), format!("{},{}", p.force_sigma, p.moment_sigma), "--tau-sigma".into(), sig.join(",")]
+}
+
+/// The command line's defaults (so code that builds the flags gets what a user would).
+impl Default for PipelineArgs {
+    fn default() -> Self {
+        PipelineArgs {
+            estimator: "momentum".into(),
+            gain: Vec::new(),
+            cutoff: None,
+            rate: None,
+            qd_cutoff: None,
+            qdd_cutoff: None,
+            model: None,
+            calibration: None,
+            dynamics: None,
+            gbt_model: None,
+            stiction_band: None,
+            wrench_prior: None,
+        }
+    }
 }
 
 impl PipelineArgs {

@@ -4,6 +4,8 @@
 #[macro_use]
 pub mod out;
 pub mod calibrate;
+pub mod identify;
+pub mod timing;
 pub mod record;
 pub mod estimate;
 pub mod graph;

@@ -153,58 +153,7 @@ enum Command {
     },
     /// Fit drive gains, friction and payload (optionally link inertias) by linear least
     /// squares on the joint-torque equation, from free-motion recordings without contact.
-    Identify {
-        #[command(flatten)]
-        robot: RobotArgs,
-        /// Free-motion recordings (CSV).
-        #[arg(long, num_args = 1.., required = true)]
-        input: Vec<PathBuf>,
-        /// Output params TOML (load it with --params on every command).
-        #[arg(short = 'o', long)]
-        output: PathBuf,
-        /// Keep these joints' drive gains (1-based, comma-separated) at the robot's values.
-        #[arg(long, value_delimiter = ',')]
-        fix_gains: Vec<usize>,
-        /// Do not fit a payload.
-        #[arg(long)]
-        no_payload: bool,
-        /// Also fit the bodies' inertial parameters (regularised towards the URDF's).
-        #[arg(long)]
-        fit_bodies: bool,
-        /// Prior std of the body parameters: mass (kg), m·c (kg·m), inertia (kg·m²).
-        /// Three numbers, comma- or space-separated.
-        #[arg(long, value_delimiter = ',', num_args = 1..=3)]
-        body_prior: Vec<f64>,
-        /// Zero-phase low-pass before differentiation, Hz.
-        #[arg(long, default_value_t = 4.0)]
-        filter_hz: f64,
-        /// Also fit each joint's reflected rotor inertia (armature, kg·m², ≥ 0; the model
-        /// adds it to M's diagonal).
-        #[arg(long)]
-        fit_armature: bool,
-        /// Width of the Coulomb term's tanh(q̇ / v_s) transition, rad/s: the velocity band in
-        /// which the friction goes from static to sliding (also the band over which the
-        /// estimators' stiction dead-zone fades out).
-        #[arg(long, default_value_t = wrenchflow_core::model::friction::DEFAULT_VELOCITY_SCALE)]
-        velocity_scale: f64,
-        /// How late the drive's torque (current) is against its joint positions, s: the
-        /// recordings are aligned by it before the fit, and it goes into the params, so
-        /// every replay with them is aligned the same way [default: the robot's, 0 for
-        /// the presets]. `scripts/ur5_sweep.sh --torque-lag ...` chose it for the UR5.
-        #[arg(long, value_name = "SECONDS")]
-        torque_lag: Option<f64>,
-        /// What the recordings' joint velocity is: `backward-difference` (the mean over the
-        /// last period, the simulator's) or `at-sample` (the controller's velocity at the
-        /// sample time, the UR's); goes into the params for the momentum observer
-        /// [default: the robot's, backward-difference for the presets].
-        #[arg(long, value_name = "TIMING")]
-        velocity_timing: Option<wrenchflow_core::model::VelocityTiming>,
-        /// How far a joint moves after leaving rest before its friction is the sliding
-        /// model's, rad: the stiction dead-zone keeps part of its band over this distance
-        /// (written into the params, not fitted; 0: none).
-        #[arg(long, value_name = "RAD", default_value_t = 0.0)]
-        breakaway_distance: f64,
-    },
+    Identify(wrenchflow::identify::IdentifyArgs),
     /// Train a learned model off the hot path (`train svr`, `train gbt`).
     #[command(subcommand)]
     Train(wrenchflow::train::Train),
@@ -422,41 +371,7 @@ async fn main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Identify { robot: robot_args, input, output, fix_gains, no_payload, fit_bodies, body_prior, filter_hz, fit_armature, velocity_scale, torque_lag, velocity_timing, breakaway_distance } => {
-            let robot = robot_args.load()?;
-            let mut opts =
-                wrenchflow_core::identify::IdentifyOptions {
-                filter_hz,
-                fit_payload: !no_payload,
-                fit_bodies,
-                fit_armature,
-                velocity_scale,
-                torque_lag_s: torque_lag,
-                velocity_timing,
-                breakaway_distance,
-                ..Default::default()
-            };
-            for j in &fix_gains {
-                if *j == 0 || *j > robot.model.nv {
-                    anyhow::bail!("--fix-gains {j}: joints are 1..={}", robot.model.nv);
-                }
-                opts.fixed_gains.push(j - 1);
-            }
-            if !body_prior.is_empty() && body_prior.len() != 3 {
-                anyhow::bail!("--body-prior: 3 numbers (mass kg, m·c kg·m, inertia kg·m²), got {}", body_prior.len());
-            }
-            if body_prior.len() == 3 {
-                opts.body_prior = wrenchflow_core::identify::BodyPrior { mass: body_prior[0], h: body_prior[1], inertia: body_prior[2] };
-            }
-            let report = wrenchflow_core::identify::identify(&robot, &input, &opts).map_err(|e| anyhow::anyhow!(e))?;
-            outln!("{report}");
-            let cmd: Vec<String> = std::env::args().collect();
-            report
-                .params
-                .save_with_header(&output, &format!("Produced by: {}\n", cmd.join(" ")))
-                .map_err(|e| anyhow::anyhow!(e))?;
-            outln!("wrote {}", output.display());
-        }
+        Command::Identify(args) => wrenchflow::identify::run(&args)?,
         Command::Train(cmd) => wrenchflow::train::run(cmd)?,
         Command::Calibrate { robot: robot_args, input, output, args } => {
             let robot = robot_args.load()?;

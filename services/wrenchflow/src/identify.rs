@@ -1,0 +1,131 @@
+//! `wrenchflow identify`: the command around `wrenchflow_core::identify` (and, with
+//! `--choose-timing`, [`crate::timing`]).
+
+use std::path::PathBuf;
+
+use wrenchflow_bus::RobotArgs;
+use wrenchflow_core::drive::DriveSource;
+use wrenchflow_core::identify::{self, BodyPrior, IdentifyOptions};
+use wrenchflow_core::model::{friction, VelocityTiming};
+
+use crate::estimate::open_replay;
+use crate::timing;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct IdentifyArgs {
+    #[command(flatten)]
+    pub robot: RobotArgs,
+    /// Free-motion recordings (CSV).
+    #[arg(long, num_args = 1.., required = true)]
+    pub input: Vec<PathBuf>,
+    /// Output params TOML (load it with --params on every command).
+    #[arg(short = 'o', long)]
+    pub output: PathBuf,
+    /// Keep these joints' drive gains (1-based, comma-separated) at the robot's values.
+    #[arg(long, value_delimiter = ',')]
+    pub fix_gains: Vec<usize>,
+    /// Do not fit a payload.
+    #[arg(long)]
+    pub no_payload: bool,
+    /// Also fit the bodies' inertial parameters (regularised towards the URDF's).
+    #[arg(long)]
+    pub fit_bodies: bool,
+    /// Prior std of the body parameters: mass (kg), m·c (kg·m), inertia (kg·m²).
+    /// Three numbers, comma- or space-separated.
+    #[arg(long, value_delimiter = ',', num_args = 1..=3)]
+    pub body_prior: Vec<f64>,
+    /// Zero-phase low-pass before differentiation, Hz.
+    #[arg(long, default_value_t = 4.0)]
+    pub filter_hz: f64,
+    /// Also fit each joint's reflected rotor inertia (armature, kg·m², ≥ 0; the model
+    /// adds it to M's diagonal).
+    #[arg(long)]
+    pub fit_armature: bool,
+    /// Width of the Coulomb term's tanh(q̇ / v_s) transition, rad/s: the velocity band in
+    /// which the friction goes from static to sliding (also the band over which the
+    /// estimators' stiction dead-zone fades out).
+    #[arg(long, default_value_t = friction::DEFAULT_VELOCITY_SCALE)]
+    pub velocity_scale: f64,
+    /// How late the drive's torque (current) is against its joint positions, s: the
+    /// recordings are aligned by it before the fit, and it goes into the params, so
+    /// every replay with them is aligned the same way [default: the robot's, 0 for
+    /// the presets]. `scripts/ur5_sweep.sh --torque-lag ...` chose it for the UR5.
+    #[arg(long, value_name = "SECONDS")]
+    pub torque_lag: Option<f64>,
+    /// What the recordings' joint velocity is: `backward-difference` (the mean over the
+    /// last period, the simulator's) or `at-sample` (the controller's velocity at the
+    /// sample time, the UR's); goes into the params for the momentum observer
+    /// [default: the robot's, backward-difference for the presets].
+    #[arg(long, value_name = "TIMING")]
+    pub velocity_timing: Option<VelocityTiming>,
+    /// How far a joint moves after leaving rest before its friction is the sliding
+    /// model's, rad: the stiction dead-zone keeps part of its band over this distance
+    /// (written into the params, not fitted; 0: none).
+    #[arg(long, value_name = "RAD", default_value_t = 0.0)]
+    pub breakaway_distance: f64,
+    /// Choose --velocity-timing and --torque-lag here: identify with each timing and each
+    /// lag from 0 to 1.5 sample periods (in eighths), run the default estimator on the same
+    /// recordings and keep the candidate whose wrench is smallest (no contact: every newton
+    /// is error). Takes 26 identifications; prints each candidate's score.
+    #[arg(long, conflicts_with_all = ["torque_lag", "velocity_timing"])]
+    pub choose_timing: bool,
+}
+
+impl IdentifyArgs {
+    /// The fit's options, checked against the robot's joint count.
+    pub fn options(&self, n: usize) -> anyhow::Result<IdentifyOptions> {
+        let mut opts = IdentifyOptions {
+            filter_hz: self.filter_hz,
+            fit_payload: !self.no_payload,
+            fit_bodies: self.fit_bodies,
+            fit_armature: self.fit_armature,
+            velocity_scale: self.velocity_scale,
+            torque_lag_s: self.torque_lag,
+            velocity_timing: self.velocity_timing,
+            breakaway_distance: self.breakaway_distance,
+            ..Default::default()
+        };
+        for j in &self.fix_gains {
+            if *j == 0 || *j > n {
+                anyhow::bail!("--fix-gains {j}: joints are 1..={n}");
+            }
+            opts.fixed_gains.push(j - 1);
+        }
+        match self.body_prior.as_slice() {
+            [] => {}
+            [mass, h, inertia] => opts.body_prior = BodyPrior { mass: *mass, h: *h, inertia: *inertia },
+            other => anyhow::bail!("--body-prior: 3 numbers (mass kg, m·c kg·m, inertia kg·m²), got {}", other.len()),
+        }
+        Ok(opts)
+    }
+}
+
+pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
+    let robot = args.robot.load()?;
+    let opts = args.options(robot.model.nv)?;
+    let cmd: Vec<String> = std::env::args().collect();
+    let mut header = format!("Produced by: {}\n", cmd.join(" "));
+    let report = if args.choose_timing {
+        let wire = args.robot.wire_name(&robot);
+        // The grid follows the shortest median period (a log that drops rows has a longer one).
+        let mut period = f64::INFINITY;
+        for p in &args.input {
+            period = period.min(open_replay(&robot, &wire, p)?.period());
+        }
+        anyhow::ensure!(period.is_finite(), "identify: no input recordings");
+        let lags = timing::default_lags(period);
+        outln!("choosing the drive timing on the {} recordings: 2 velocity timings × {} lags ({} to {} s)", args.input.len(), lags.len(), lags[0], lags[lags.len() - 1]);
+        let show = |r: &timing::TimingRow| format!("{:<20} lag {:.6} s: |F| RMS {:.3} N, {} false stops", format!("{:?}", r.timing), r.lag_s, r.f_rms, r.false_stops);
+        let choice = timing::choose(&robot, &wire, &args.input, &opts, &lags, |r| outln!("  {}", show(r)))?;
+        let best = &choice.rows[choice.best];
+        outln!("chosen: {}", show(best));
+        header.push_str(&format!("--choose-timing chose {} (of {} candidates; with neither timing correction: {})\n", show(best), choice.rows.len(), show(&choice.rows[0])));
+        choice.report
+    } else {
+        identify::identify(&robot, &args.input, &opts).map_err(|e| anyhow::anyhow!(e))?
+    };
+    outln!("{report}");
+    report.params.save_with_header(&args.output, &header).map_err(|e| anyhow::anyhow!(e))?;
+    outln!("wrote {}", args.output.display());
+    Ok(())
+}
