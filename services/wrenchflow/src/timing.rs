@@ -9,6 +9,13 @@
 //! the candidate whose wrench is smallest wins — the recordings have no contact, so every
 //! newton is error. Two discrete choices and one delay, on thousands of samples: the
 //! in-sample choice does not overfit the way a free parameter of the fit would.
+//!
+//! One bias to know: a lag between two rows is a linear interpolation, which also averages
+//! two rows of q̇. A noisy backward-difference q̇ is quieter for it, so fractional lags
+//! score a little better than whole periods for that reason alone. On the shared simulated
+//! UR5 free motion (1 kHz) the sweep picks 0.5 ms: |F| 0.211 N against 0.255 N at 0, but
+//! 1.0 ms scores 0.266 N and 1.25 ms 0.234 N, the zig-zag of that averaging. The NTNU UR5's
+//! q̇ is the controller's smooth estimate and its scores are a single smooth valley.
 
 use std::path::PathBuf;
 
