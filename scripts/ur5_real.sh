@@ -33,12 +33,12 @@ if [ -z "$params" ]; then
   inputs=(); for f in "${tune[@]}"; do inputs+=("$data/$f.csv"); done
   # The options of the shipped services/core/robots/ur5_ntnu_params.toml (see its header);
   # an option also given in IDENTIFY_EXTRA takes the value given there.
-  declare -A opt=([--velocity-scale]=0.06 [--velocity-timing]=at-sample [--torque-lag]=0.003 [--breakaway-distance]=0.01)
+  declare -A opt=([--velocity-scale]=0.06 [--velocity-timing]=at-sample [--torque-lag]=0.003 [--breakaway-distance]=0.02)
   extra=(${IDENTIFY_EXTRA:-})
   for ((i = 0; i < ${#extra[@]}; i++)); do [ -n "${opt[${extra[i]}]+x}" ] && unset "opt[${extra[i]}]"; done
   shipped=(); for k in "${!opt[@]}"; do shipped+=("$k" "${opt[$k]}"); done
   "$bin" identify --robot ur5 --input "${inputs[@]}" --fix-gains 1,2,3,4,5,6 --no-payload \
-    --fit-bodies --body-prior 0.5,0.1,1.0 --fit-armature "${shipped[@]}" "${extra[@]}" -o "$params" >"$out/identify.log"
+    --fit-bodies --body-prior 0.5,0.1,1.0 --fit-armature --sigma-from-estimate "${shipped[@]}" "${extra[@]}" -o "$params" >"$out/identify.log"
 fi
 
 score() {  # input estimate -> "moving_ours moving_ur still_ours still_ur n_moving n_still"

@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 
 use wrenchflow_bus::RobotArgs;
-use wrenchflow_core::drive::DriveSource;
+use wrenchflow_core::drive::{DriveSample, DriveSource};
 use wrenchflow_core::identify::{self, BodyPrior, IdentifyOptions};
-use wrenchflow_core::model::{friction, VelocityTiming};
+use wrenchflow_core::model::{friction, Robot, VelocityTiming};
 
-use crate::estimate::open_replay;
+use crate::estimate::{estimate_with, open_replay, PipelineArgs};
 use crate::timing;
 
 #[derive(clap::Args, Debug, Clone)]
@@ -69,6 +69,12 @@ pub struct IdentifyArgs {
     /// is error). Takes 26 identifications; prints each candidate's score.
     #[arg(long, conflicts_with_all = ["torque_lag", "velocity_timing"])]
     pub choose_timing: bool,
+    /// Store as each joint's `residual_sigma` (the MAP wrench mapping's Σ_τ) the RMS of the
+    /// τ_ext the default estimator publishes on these recordings where the joint moves
+    /// (|q̇| ≥ 0.03 rad/s), instead of the fit's residual: the error the mapping will
+    /// actually see, with the causal estimator's noise and lag, not the 4 Hz fit's.
+    #[arg(long)]
+    pub sigma_from_estimate: bool,
 }
 
 impl IdentifyArgs {
@@ -124,8 +130,50 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     } else {
         identify::identify(&robot, &args.input, &opts).map_err(|e| anyhow::anyhow!(e))?
     };
+    let mut report = report;
+    if args.sigma_from_estimate {
+        let wire = args.robot.wire_name(&robot);
+        let mut identified = robot.clone();
+        identify::apply(&mut identified, &report.params).map_err(|e| anyhow::anyhow!(e))?;
+        let sigma = estimator_sigma(&identified, &wire, &args.input, opts.min_speed)?;
+        let fmt = |v: &[Option<f64>]| v.iter().map(|s| s.map_or("-".to_string(), |s| format!("{s:.3}"))).collect::<Vec<_>>().join(" ");
+        let fit: Vec<Option<f64>> = report.params.joints.iter().map(|j| j.residual_sigma).collect();
+        header.push_str(&format!("--sigma-from-estimate: residual_sigma {} N·m (the fit's residual: {})\n", fmt(&sigma), fmt(&fit)));
+        outln!("residual_sigma from the default estimator's τ_ext where each joint moves: {} N·m (the fit's: {})", fmt(&sigma), fmt(&fit));
+        for (j, s) in report.params.joints.iter_mut().zip(sigma) {
+            j.residual_sigma = s;
+        }
+    }
     outln!("{report}");
     report.params.save_with_header(&args.output, &header).map_err(|e| anyhow::anyhow!(e))?;
     outln!("wrote {}", args.output.display());
     Ok(())
+}
+
+/// Per joint, the RMS of the τ_ext the default estimator (`estimate`'s) publishes on the
+/// `inputs` over the rows where that joint moves (|q̇_j| ≥ `min_speed`); `None` for a joint
+/// that never does.
+pub fn estimator_sigma(robot: &Robot, wire_name: &str, inputs: &[PathBuf], min_speed: f64) -> anyhow::Result<Vec<Option<f64>>> {
+    let n = robot.model.nv;
+    let (mut ss, mut count) = (vec![0.0; n], vec![0usize; n]);
+    for input in inputs {
+        // The q̇ of each sample, by seq (the pipeline numbers samples from 1).
+        let mut src = open_replay(robot, wire_name, input)?;
+        let mut sample = DriveSample::with_joints(n);
+        let mut qd = Vec::with_capacity(src.len());
+        while src.next_sample(&mut sample).map_err(|e| anyhow::anyhow!("{e}"))? {
+            qd.push(sample.qd.clone());
+        }
+        let out = estimate_with(robot, wire_name, &PipelineArgs::default(), input, |e, _| e)?;
+        for row in &out.rows {
+            let Some(v) = (row.seq as usize).checked_sub(1).and_then(|k| qd.get(k)) else { continue };
+            for j in 0..n {
+                if v[j].abs() >= min_speed {
+                    ss[j] += row.tau_ext[j] * row.tau_ext[j];
+                    count[j] += 1;
+                }
+            }
+        }
+    }
+    Ok(ss.iter().zip(&count).map(|(s, &c)| (c > 0 && *s > 0.0).then(|| (s / c as f64).sqrt())).collect())
 }

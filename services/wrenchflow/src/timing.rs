@@ -156,6 +156,36 @@ mod tests {
         std::fs::remove_file(&path).ok();
     }
 
+    /// `identify --sigma-from-estimate`'s σ is the estimate's own RMS on the moving rows:
+    /// checked against the same numbers taken by hand, and no moving row gives no σ.
+    #[test]
+    fn estimator_sigma_is_the_rms_of_tau_ext_where_the_joint_moves() {
+        let (robot, path) = recording(5, 0);
+        let sigma = crate::identify::estimator_sigma(&robot, "sim", &[path.clone()], 0.05).unwrap();
+        let out = estimate_with(&robot, "sim", &PipelineArgs::default(), &path, |e, _| e).unwrap();
+        let mut src = crate::estimate::open_replay(&robot, "sim", &path).unwrap();
+        let mut s = DriveSample::with_joints(robot.model.nv);
+        let mut k = 0;
+        let (mut ss, mut c) = (vec![0.0; robot.model.nv], vec![0usize; robot.model.nv]);
+        while src.next_sample(&mut s).unwrap() {
+            for j in 0..robot.model.nv {
+                if s.qd[j].abs() >= 0.05 {
+                    ss[j] += out.rows[k].tau_ext[j].powi(2);
+                    c[j] += 1;
+                }
+            }
+            k += 1;
+        }
+        for j in 0..robot.model.nv {
+            let want = (ss[j] / c[j] as f64).sqrt();
+            let got = sigma[j].expect("every joint moves in free_motion");
+            assert!((got - want).abs() <= 1e-12 * want, "joint {}: {got} vs {want}", j + 1);
+            assert!(got > 0.0 && got < 5.0, "joint {}: {got} N·m", j + 1);
+        }
+        assert!(crate::identify::estimator_sigma(&robot, "sim", &[path.clone()], 1e9).unwrap().iter().all(|s| s.is_none()));
+        std::fs::remove_file(&path).ok();
+    }
+
     #[test]
     fn default_grid_is_eighths_of_a_period_to_one_and_a_half() {
         let g = default_lags(0.008);

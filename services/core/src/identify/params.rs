@@ -45,7 +45,8 @@ pub struct JointIdent {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub armature: Option<f64>,
     /// RMS residual of the fit on this joint's moving samples, N·m, as `identify` measured
-    /// it: `apply` puts it into the joint's `torque_sigma` (the MAP wrench mapping's Σ_τ).
+    /// it (with `--sigma-from-estimate`: the RMS of the default estimator's τ_ext there):
+    /// `apply` puts it into the joint's `torque_sigma` (the MAP wrench mapping's Σ_τ).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_sigma: Option<f64>,
     /// RMS residual on this joint's samples at rest (|q̇_j| below the friction model's
