@@ -58,7 +58,7 @@ fn main() -> Result<(), String> {
     let ropts = ReplayOptions::for_robot(&robot, "robot");
     let mut source = ReplaySource::open(&input, ropts.clone()).map_err(|e| e.to_string())?;
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
-    let mut params = EstimatorParams::for_rate(rate);
+    let mut params = EstimatorParams::for_robot(rate, &robot);
     params.calibration = pos.get(4).map(PathBuf::from);
     if let Some(free) = &calibrate_from {
         let open = |p: &std::path::Path| -> Result<_, String> {

@@ -39,9 +39,9 @@ fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
     let opts = ReplayOptions::for_robot(&robot, "ur5");
     let mut source = ReplaySource::open(Path::new(INPUT), opts).unwrap();
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
-    let est = estimator::build("momentum", n, &EstimatorParams::for_rate(rate)).unwrap();
-    let friction: Vec<_> = robot.config.joints.iter().map(|j| j.friction).collect();
-    let est = StictionDeadband::wrap(est, &friction, fraction).unwrap();
+    // What `estimate` builds: the robot's velocity timing, friction and σ at rest.
+    let est = estimator::build("momentum", n, &EstimatorParams::for_robot(rate, &robot)).unwrap();
+    let est = StictionDeadband::wrap_for(est, &robot, fraction).unwrap();
     let pipeline = Pipeline::new(
         "ur5",
         Box::new(RigidBodyDynamics::new(&robot)),

@@ -88,9 +88,7 @@ impl EstimatorArgs {
     pub fn build_for(&self, robot: &wrenchflow_core::model::Robot) -> anyhow::Result<Box<dyn Estimator>> {
         let p = EstimatorParams { velocity_timing: robot.config.velocity_timing, ..self.params()? };
         let est = estimator::build(&self.algo, robot.model.nv, &p).map_err(|e| anyhow::anyhow!("--algo {}: {e}", self.algo))?;
-        let friction: Vec<_> = robot.config.joints.iter().map(|j| j.friction).collect();
-        let rest: Vec<_> = robot.config.joints.iter().map(|j| j.rest_torque_sigma).collect();
-        estimator::StictionDeadband::wrap_with(est, &friction, &rest, self.stiction_band).map_err(|e| anyhow::anyhow!("--stiction-band: {e}"))
+        estimator::StictionDeadband::wrap_for(est, robot, self.stiction_band).map_err(|e| anyhow::anyhow!("--stiction-band: {e}"))
     }
 }
 

@@ -174,6 +174,11 @@ impl EstimatorParams {
             velocity_timing: Default::default(),
         }
     }
+
+    /// [`Self::for_rate`] with what `robot` says about its drives (the velocity timing).
+    pub fn for_robot(sample_hz: f64, robot: &crate::model::Robot) -> Self {
+        EstimatorParams { velocity_timing: robot.config.velocity_timing, ..Self::for_rate(sample_hz) }
+    }
 }
 
 /// Default gain of the published momentum-observer stage at 1 kHz, 1/s. With its 20 Hz

@@ -136,6 +136,13 @@ impl StictionDeadband {
         Ok(Box::new(Self::new(inner, friction, fraction)?.with_rest_sigma(rest_sigma)?))
     }
 
+    /// [`Self::wrap_with`] with `robot`'s friction and measured σ at rest.
+    pub fn wrap_for(inner: Box<dyn Estimator>, robot: &crate::model::Robot, fraction: f64) -> Result<Box<dyn Estimator>, String> {
+        let friction: Vec<_> = robot.config.joints.iter().map(|j| j.friction).collect();
+        let rest: Vec<_> = robot.config.joints.iter().map(|j| j.rest_torque_sigma).collect();
+        Self::wrap_with(inner, &friction, &rest, fraction)
+    }
+
     /// The weight of joint `j`'s band (1 at rest, 0 sliding) at position `q`, velocity
     /// `qd`, updating its memory of where it last stood still.
     #[inline]
