@@ -111,7 +111,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     let opts = args.options(robot.model.nv)?;
     let cmd: Vec<String> = std::env::args().collect();
     let mut header = format!("Produced by: {}\n", cmd.join(" "));
-    let report = if args.choose_timing {
+    let mut report = if args.choose_timing {
         let wire = args.robot.wire_name(&robot);
         // The grid follows the shortest median period (a log that drops rows has a longer one).
         let mut period = f64::INFINITY;
@@ -130,7 +130,6 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     } else {
         identify::identify(&robot, &args.input, &opts).map_err(|e| anyhow::anyhow!(e))?
     };
-    let mut report = report;
     if args.sigma_from_estimate {
         let wire = args.robot.wire_name(&robot);
         let mut identified = robot.clone();

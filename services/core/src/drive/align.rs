@@ -13,7 +13,7 @@
 //! starts or stops accelerating hard, that phantom is 10–20 N·m (60–150 N at the tool).
 //! On the fastest free-motion file (`movement_no4_acc`, params from the tune split) the
 //! false stops go 12 → 4 with the trapezoid and → 2 with the lag as well.
-
+//!
 //! # What this does
 //!
 //! The kinematic signals (q, q̇, and the commanded ones) are delayed by the lag, so each row

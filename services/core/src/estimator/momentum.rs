@@ -15,7 +15,8 @@
 //! the value at the sample (`VelocityTiming::AtSample`, the UR's) gets the trapezoid of
 //! the two samples' τ − β instead: Δp is then the impulse over [t_{k−1}, t_k], whatever
 //! the spacing (on the sims the trapezoid would cost 0.04 N |F| on sinusoidal_wrench, on
-//! the NTNU UR5's logs, which drop rows, the midpoint rule costs 1 N on the tune files).
+//! the NTNU UR5's logs, which drop rows, the midpoint rule costs 1.2–1.9 N of the tune
+//! files' moving |F| error).
 //!
 //! # Why it is not enough on its own
 //!

@@ -25,8 +25,9 @@
 //!
 //! with w(q̇) = 1 − |tanh(q̇ / v_s)| (v_s the friction model's own tanh scale), so the band is
 //! full at rest and vanishes once the joint slides and the model's friction sign is right:
-//! a moving joint's estimate is untouched (after its breakaway distance, below). The band is the friction *uncertainty*; the
-//! default fraction 1/√3 makes it its 1-σ (friction uniform over ±F_c), a choice, not a fit:
+//! a moving joint's estimate is untouched (once past its breakaway distance, below). The
+//! band is the friction *uncertainty*; the default fraction 1/√3 makes it its 1-σ
+//! (friction uniform over ±F_c), a choice, not a fit:
 //! a push smaller than ~F_c/√3 on a joint at rest is not distinguishable from the friction
 //! it holds, and is reported as zero there; larger pushes are reported less that margin.
 //! A joint without friction (F_c = 0, e.g. the simulated arms) passes through unchanged.

@@ -5,6 +5,9 @@
 //! urdf = "panda_arm_hand.urdf"     # relative to this file, or "builtin:panda_arm_hand.urdf"
 //! tool_frame = "panda_hand_tcp"
 //! gravity = [0.0, 0.0, -9.81]      # optional
+//! torque_lag_s = 0.0                # optional: the drive's torque is this late against its
+//!                                   # positions, s (a replayed log is aligned, drive/align.rs)
+//! velocity_timing = "backward_difference"  # optional, or "at_sample": what the drive's q̇ is
 //! [[joints]]                        # none, or exactly one per moving joint, root to tool
 //! name = "panda_joint1"             # optional; checked against the URDF when given
 //! drive_gain = 1.0                  # N·m/A; 1.0 when the drive reports torque
@@ -15,9 +18,6 @@
 //! current_limit = 10.0              # optional, no default
 //! friction = { coulomb_pos = 0.0, coulomb_neg = 0.0, viscous_pos = 0.0, viscous_neg = 0.0,
 //!              velocity_scale = 0.01, sigmoid = { phi1 = 0.5, phi2 = 5.0, phi3 = 0.04 } }
-//! torque_lag_s = 0.0                # optional: the drive's torque is this late against its
-//!                                   # positions, s (a replayed log is aligned, drive/align.rs)
-//! velocity_timing = "backward_difference"  # or "at_sample": what the drive's q̇ is
 //! [payload]                         # optional, in the tool frame
 //! mass = 1.0
 //! com = [0.0, 0.0, 0.05]
@@ -100,6 +100,7 @@ impl std::str::FromStr for VelocityTiming {
         }
     }
 }
+
 /// Per-joint drive, friction and limit parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
