@@ -154,6 +154,46 @@ fn vendor_misses_the_ft_sensor_by_8_newton() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A free-motion recording (no truth, no sensor) is refused unless the user says it has no
+/// contact; then the reference is zero, the estimate and the vendor are tared, and every
+/// collision flag is a false alarm.
+#[test]
+fn no_contact_scores_free_motion_against_zero() {
+    let dir = scratch("nocontact");
+    let rec = dir.join("free.csv");
+    let mut s = String::from("t,q_1,qd_1,vendor_fx,vendor_fy,vendor_fz\n");
+    let n = 100;
+    let t: Vec<f64> = (0..n).map(|k| k as f64 * 0.008).collect();
+    for (k, tk) in t.iter().enumerate() {
+        // The vendor reads 1 N on x until row 50, then 5 N: tared, 0 then 4 N.
+        let vx = if k < 50 { 1.0 } else { 5.0 };
+        let _ = writeln!(s, "{tk:?},0.0,{},{vx:?},0.0,0.0", if k >= 30 { 0.5 } else { 0.0 });
+    }
+    std::fs::write(&rec, s).unwrap();
+    // Ours: 2 N on z from the start (tared away), plus 3 N on y from row 60, flagged twice.
+    let fy: Vec<f64> = (0..n).map(|k| if k >= 60 { 3.0 } else { 0.0 }).collect();
+    let fz = vec![2.0; n];
+    let flags: Vec<bool> = (0..n).map(|k| (62..65).contains(&k) || (80..83).contains(&k)).collect();
+    let est = dir.join("est.csv");
+    write_estimate(&est, &t, [&vec![0.0; n], &fy, &fz], &flags, 1);
+    match eval::evaluate(&rec, &est, &EvalOptions::default()) {
+        Err(EvalError::NoReference { .. }) => {}
+        other => panic!("expected NoReference without --no-contact, got {other:?}"),
+    }
+    let report = eval::evaluate(&rec, &est, &EvalOptions { no_contact: true, ..Default::default() }).unwrap();
+    assert_eq!(report.reference, Reference::NoContact);
+    let ours = report.metrics("estimate", "|F|").unwrap();
+    assert!(close(ours.rmse, (40.0 * 9.0 / 100.0f64).sqrt(), 1e-12), "{}", ours.rmse);
+    let vendor = report.metrics("vendor", "|F|").unwrap();
+    assert!(close(vendor.rmse, (50.0 * 16.0 / 100.0f64).sqrt(), 1e-12), "{}", vendor.rmse);
+    let d = report.detection.as_ref().unwrap();
+    assert!(d.events.is_empty());
+    assert_eq!(d.false_alarms.len(), 2, "{:?}", d.false_alarms);
+    // Moving rows are the ones with |qd| > 0.01: rows 30..100.
+    assert_eq!(report.rows.moving, Some(70));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 // ---------------------------------------------------------------- detection
 
 #[test]

@@ -36,6 +36,10 @@ pub struct CompareArgs {
     /// directory, for `wrenchflow eval`.
     #[arg(long)]
     pub write_estimates: bool,
+    /// The recordings without truth or an F/T sensor have no contact (free motion): their
+    /// reference wrench is zero, so every newton is error and every stop a false alarm.
+    #[arg(long)]
+    pub no_contact: bool,
 }
 
 /// Runs the comparison; the estimate CSVs are written on the way when asked.
@@ -81,7 +85,9 @@ pub fn compare(robot_args: &RobotArgs, args: &CompareArgs) -> anyhow::Result<Com
         let step_ns = log.and_then(|l| l.lock().ok().map(|mut l| std::mem::take(&mut l.ns))).unwrap_or_default();
         Ok(EstimatorRun { rows: outcome.rows, rejected: outcome.rejected, step_ns })
     };
-    compare::compare(&args.input, &names, &CompareOptions::default(), run).map_err(|e| anyhow::anyhow!("{e}"))
+    let mut opts = CompareOptions::default();
+    opts.eval.no_contact = args.no_contact;
+    compare::compare(&args.input, &names, &opts, run).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 pub fn output_dir(args: &CompareArgs) -> PathBuf {

@@ -60,6 +60,10 @@ enum Command {
         /// Only rows with t <= TO.
         #[arg(long)]
         to: Option<f64>,
+        /// The recording has no contact (free motion): without truth or an F/T sensor, the
+        /// reference wrench is zero, every newton is error and every stop a false alarm.
+        #[arg(long)]
+        no_contact: bool,
     },
     /// Every chosen estimator on the same recordings: one table (|F| and per-axis RMSE,
     /// R, error variance before/after changes, response time, detection, false alarms),
@@ -283,8 +287,8 @@ async fn main() -> anyhow::Result<()> {
                 eprintln!("{} samples rejected; first: {}", outcome.rejected.len(), outcome.rejected[0]);
             }
         }
-        Command::Eval { input, estimate, output, from, to } => {
-            let opts = wrenchflow_core::eval::EvalOptions { from, to, ..Default::default() };
+        Command::Eval { input, estimate, output, from, to, no_contact } => {
+            let opts = wrenchflow_core::eval::EvalOptions { from, to, no_contact, ..Default::default() };
             let report = wrenchflow_core::eval::evaluate(&input, &estimate, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
             outln!("{report}");
             let dir = output.unwrap_or_else(|| {

@@ -623,7 +623,7 @@ fn headers(sensor: bool) -> Vec<&'static str> {
 const WIDTHS: [usize; 15] = [10, 8, 9, 8, 8, 7, 12, 10, 10, 10, 14, 9, 9, 10, 5];
 
 fn is_sensor(r: &RecordingScores) -> bool {
-    r.reference == Some(Reference::ForceSensor)
+    matches!(r.reference, Some(Reference::ForceSensor | Reference::NoContact))
 }
 
 impl fmt::Display for CompareReport {

@@ -91,6 +91,10 @@ pub struct EvalOptions {
     /// Sidecar JSON with the events; `None`: the recording's path with `.json`, if it
     /// exists.
     pub sidecar: Option<PathBuf>,
+    /// The recording is known to have no contact (free motion): when it carries neither
+    /// truth nor an F/T sensor, the reference wrench is zero, so every newton is error
+    /// and every collision flag a false alarm (`Reference::NoContact`).
+    pub no_contact: bool,
 }
 
 impl Default for EvalOptions {
@@ -108,6 +112,7 @@ impl Default for EvalOptions {
             min_step: 2.0,
             contact_threshold: 5.0,
             sidecar: None,
+            no_contact: false,
         }
     }
 }
@@ -156,6 +161,9 @@ pub enum Reference {
     SimTruth,
     /// External F/T sensor `ft_*`, magnitudes, both sides tared.
     ForceSensor,
+    /// None, by the user's word (`no_contact`): a zero wrench, |F| compared as with a
+    /// sensor (estimate and vendor tared).
+    NoContact,
 }
 
 /// Which rows a table covers.
@@ -438,6 +446,8 @@ pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events
         Reference::SimTruth
     } else if has3(rec, "ft_") {
         Reference::ForceSensor
+    } else if opts.no_contact {
+        Reference::NoContact
     } else {
         return Err(EvalError::NoReference { path: rec.path.clone() });
     };
@@ -537,11 +547,16 @@ pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events
                 contact_flags = Some(pick_rec(c).iter().map(|&v| v > 0.5).collect());
             }
         }
-        Reference::ForceSensor => {
-            truth_label = "F/T sensor (tared)".to_string();
+        Reference::ForceSensor | Reference::NoContact => {
             let n_tare = opts.tare_samples;
-            let (fx, fy, fz) = (rec.require("ft_fx")?, rec.require("ft_fy")?, rec.require("ft_fz")?);
-            let ft = metrics::tared_norm(fx, fy, fz, n_tare);
+            let ft = if reference == Reference::ForceSensor {
+                truth_label = "F/T sensor (tared)".to_string();
+                let (fx, fy, fz) = (rec.require("ft_fx")?, rec.require("ft_fy")?, rec.require("ft_fz")?);
+                metrics::tared_norm(fx, fy, fz, n_tare)
+            } else {
+                truth_label = "no contact (zero)".to_string();
+                vec![0.0; rec.len()]
+            };
             let (ex, ey, ez) = (est_f("fx")?, est_f("fy")?, est_f("fz")?);
             // Our side is tared over its own first matched rows, as the vendor's and the
             // sensor's over the recording's first rows.
@@ -560,7 +575,10 @@ pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events
             if rec.len() < n_tare {
                 warnings.push(format!("only {} rows: tared over fewer than {n_tare} samples", rec.len()));
             }
-            if rec.has("contact") {
+            if reference == Reference::NoContact {
+                // No load at all: every collision flag is a false alarm.
+                events_found = Some(("no contact (by --no-contact)".into(), Vec::new()));
+            } else if rec.has("contact") {
                 contact_flags = rec.col("contact").map(|c| pick_rec(c).iter().map(|&v| v > 0.5).collect());
             } else {
                 let tf = &channels[0].truth;
@@ -605,6 +623,7 @@ pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events
     let reference_words = match reference {
         Reference::SimTruth => "simulation truth (fext_*, tau_ext_*)".to_string(),
         Reference::ForceSensor => format!("F/T sensor |F|, both sides tared over the first {} samples", opts.tare_samples),
+        Reference::NoContact => format!("no contact (zero wrench, --no-contact), |F| tared over the first {} samples", opts.tare_samples),
     };
     let mut tables = Vec::new();
     for (source, chans) in [("estimate", &channels), ("vendor", &vendor_channels)] {
