@@ -86,6 +86,12 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
 
     // Watch the active stream ourselves across the swaps.
     let sub = hub.declare_subscriber(format!("wf/{wire}/wrench")).with(zenoh::handlers::FifoChannel::new(1 << 16)).await.unwrap();
+    // A declaration reaches the publisher asynchronously: do not swap before samples flow
+    // here, or the first switch can happen before this subscriber sees the stream (seen
+    // once in ~10 runs on a loaded host: only the swap back was on the stream).
+    let first = tokio::time::timeout(long, sub.recv_async()).await.expect("the active stream reaches the test's subscriber").unwrap();
+    let first = Wrench::decode(&*first.payload().to_bytes()).unwrap();
+    assert_eq!(first.estimator_id, EST_A, "active before the swaps");
 
     // Swap to the shadow with its button, then back.
     for (to, from) in [(EST_B, EST_A), (EST_A, EST_B)] {
@@ -121,8 +127,8 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     tokio::time::sleep(Duration::from_millis(500)).await;
 
     // What the mapper's active stream carried meanwhile.
-    let mut seqs = Vec::new();
-    let mut ids = Vec::new();
+    let mut seqs = vec![first.header.as_ref().unwrap().seq];
+    let mut ids = vec![first.estimator_id];
     while let Ok(Some(s)) = sub.try_recv() {
         let w = Wrench::decode(&*s.payload().to_bytes()).unwrap();
         seqs.push(w.header.as_ref().unwrap().seq);
