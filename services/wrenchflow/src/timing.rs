@@ -13,9 +13,11 @@
 //! One bias to know: a lag between two rows is a linear interpolation, which also averages
 //! two rows of q̇. A noisy backward-difference q̇ is quieter for it, so fractional lags
 //! score a little better than whole periods for that reason alone. On the shared simulated
-//! UR5 free motion (1 kHz) the sweep picks 0.5 ms: |F| 0.211 N against 0.255 N at 0, but
-//! 1.0 ms scores 0.266 N and 1.25 ms 0.234 N, the zig-zag of that averaging. The NTNU UR5's
-//! q̇ is the controller's smooth estimate and its scores are a single smooth valley.
+//! UR5 free motion (1 kHz) the sweep picks 0.5 ms: |F| 0.211 N against 0.255 N at 0. Part
+//! of that is real (a simulator that reports the torque it holds over the next period is
+//! half a period off, see the tests), part is the averaging: 1.0 ms scores 0.266 N and
+//! 1.25 ms 0.234 N, a zig-zag no timing explains. The NTNU UR5's q̇ is the controller's
+//! smooth estimate, and its scores are a single smooth valley.
 
 use std::path::PathBuf;
 
