@@ -24,21 +24,33 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 /// Marks a leaf in `Node::feature`.
-const LEAF: u32 = u32::MAX;
+const LEAF: u16 = u16::MAX;
 
-/// One node of a tree; a leaf when `feature == LEAF`, its weight in `value`.
+/// One node of a tree; a leaf when `feature == LEAF`, its weight in `value`. 16 bytes:
+/// the two children are adjacent (right = left + 1), so a step reads one index, and four
+/// nodes share a cache line. 6×300 trees of depth 6 are ≈ 3.6 MB instead of 7.3 MB at the
+/// 32 bytes a node with two indices took, and inference is memory-bound.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Node {
-    feature: u32,
     /// Split threshold (`x < threshold` goes left), or the leaf's weight.
     value: f64,
+    /// Index of the left child; the right one is `left + 1`.
     left: u32,
-    right: u32,
+    feature: u16,
     default_left: bool,
 }
 
-/// A regression tree, nodes stored flat; children always come after their parent, so a
-/// walk from the root ends.
+impl Node {
+    const fn leaf(value: f64) -> Node {
+        Node { value, left: 0, feature: LEAF, default_left: false }
+    }
+}
+
+/// Inputs a tree can index (`feature` is a u16 with LEAF reserved).
+pub const MAX_INPUTS: usize = LEAF as usize;
+
+/// A regression tree, nodes stored flat in breadth-first order with each node's children
+/// adjacent; children always come after their parent, so a walk from the root ends.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tree {
     nodes: Vec<Node>,
@@ -69,13 +81,8 @@ impl Tree {
                 return n.value;
             }
             let v = x[n.feature as usize];
-            i = if v.is_nan() {
-                if n.default_left { n.left } else { n.right }
-            } else if v < n.value {
-                n.left
-            } else {
-                n.right
-            } as usize;
+            let left = if v.is_nan() { n.default_left } else { v < n.value };
+            i = n.left as usize + usize::from(!left);
         }
     }
 
@@ -90,13 +97,8 @@ impl Tree {
                 return n.value as f32;
             }
             let v = x[n.feature as usize] as f32;
-            i = if v.is_nan() {
-                if n.default_left { n.left } else { n.right }
-            } else if v < n.value as f32 {
-                n.left
-            } else {
-                n.right
-            } as usize;
+            let left = if v.is_nan() { n.default_left } else { v < n.value as f32 };
+            i = n.left as usize + usize::from(!left);
         }
     }
 
@@ -121,7 +123,9 @@ impl Tree {
                 return Err(format!("{what}.{name} has {len} entries, split_feature has {m}"));
             }
         }
-        let mut nodes = Vec::with_capacity(m);
+        if n_inputs > MAX_INPUTS {
+            return Err(format!("{what}: {n_inputs} inputs, a tree indexes at most {MAX_INPUTS}"));
+        }
         for i in 0..m {
             if !value[i].is_finite() {
                 return Err(format!("{what}.value[{i}] is not finite"));
@@ -130,7 +134,6 @@ impl Tree {
                 if right[i] >= 0 {
                     return Err(format!("{what}: node {i} has right child {} but no left child", right[i]));
                 }
-                nodes.push(Node { feature: LEAF, value: value[i], left: 0, right: 0, default_left: false });
                 continue;
             }
             for (name, c) in [("left", left[i]), ("right", right[i])] {
@@ -138,11 +141,37 @@ impl Tree {
                     return Err(format!("{what}.{name}[{i}] = {c} is not a later node of the {m}"));
                 }
             }
+            if left[i] == right[i] {
+                return Err(format!("{what}: node {i} has the same left and right child {}", left[i]));
+            }
             let f = split_feature[i];
             if f < 0 || f >= n_inputs as i64 {
                 return Err(format!("{what}.split_feature[{i}] = {f}: the model has {n_inputs} inputs"));
             }
-            nodes.push(Node { feature: f as u32, value: value[i], left: left[i] as u32, right: right[i] as u32, default_left: default_left[i] });
+        }
+        // Lay the nodes out breadth-first from the root with each node's two children
+        // adjacent (what `Node` assumes); nodes no path reaches are dropped.
+        let mut new_of = vec![usize::MAX; m];
+        new_of[0] = 0;
+        let mut nodes = vec![Node::leaf(0.0)];
+        let mut queue = std::collections::VecDeque::from([0usize]);
+        while let Some(old) = queue.pop_front() {
+            let at = new_of[old];
+            if left[old] < 0 {
+                nodes[at] = Node::leaf(value[old]);
+                continue;
+            }
+            let li = nodes.len();
+            nodes.extend([Node::leaf(0.0), Node::leaf(0.0)]);
+            for (k, c) in [left[old] as usize, right[old] as usize].into_iter().enumerate() {
+                if new_of[c] != usize::MAX {
+                    return Err(format!("{what}: node {c} is the child of two nodes"));
+                }
+                new_of[c] = li + k;
+                queue.push_back(c);
+            }
+            let left_index = u32::try_from(li).map_err(|_| format!("{what}: more than 2^32 nodes"))?;
+            nodes[at] = Node { value: value[old], left: left_index, feature: split_feature[old] as u16, default_left: default_left[old] };
         }
         Ok(Tree { nodes })
     }
@@ -294,6 +323,9 @@ pub fn train(data: &Dataset<'_>, opts: &GbtOptions) -> Result<Ensemble, String> 
     if d == 0 || data.x.len() != data.y.len() * d {
         return Err(format!("dataset: {} inputs for {} rows × {d} columns", data.x.len(), data.y.len()));
     }
+    if d > MAX_INPUTS {
+        return Err(format!("dataset: {d} inputs, a tree indexes at most {MAX_INPUTS}"));
+    }
     let m = data.y.len();
     if m < 2 {
         return Err(format!("dataset: {m} rows, needs at least 2"));
@@ -366,7 +398,7 @@ pub fn train(data: &Dataset<'_>, opts: &GbtOptions) -> Result<Ensemble, String> 
         let mut nodes: Vec<Node> = Vec::new();
         let g0: f64 = rows.iter().map(|&r| grad[r as usize]).sum();
         let h0 = rows.len() as f64;
-        nodes.push(Node { feature: LEAF, value: 0.0, left: 0, right: 0, default_left: false });
+        nodes.push(Node::leaf(0.0));
         let mut queue = std::collections::VecDeque::new();
         queue.push_back(Pending { node: 0, start: 0, end: rows.len(), depth: 0, g: g0, h: h0 });
         while let Some(p) = queue.pop_front() {
@@ -425,17 +457,11 @@ pub fn train(data: &Dataset<'_>, opts: &GbtOptions) -> Result<Ensemble, String> 
             slice[..nl].copy_from_slice(&left);
             slice[nl..].copy_from_slice(&right);
             let (li, ri) = (nodes.len(), nodes.len() + 1);
-            nodes.push(Node { feature: LEAF, value: 0.0, left: 0, right: 0, default_left: false });
-            nodes.push(Node { feature: LEAF, value: 0.0, left: 0, right: 0, default_left: false });
+            nodes.extend([Node::leaf(0.0), Node::leaf(0.0)]);
             // Missing inputs follow the larger child (never seen in training).
             let default_left = hl >= p.h - hl;
-            nodes[p.node] = Node {
-                feature: s.feature as u32,
-                value: cuts[s.feature][s.bin],
-                left: li as u32,
-                right: ri as u32,
-                default_left,
-            };
+            // Children adjacent (ri = li + 1), as `Node` assumes.
+            nodes[p.node] = Node { value: cuts[s.feature][s.bin], left: li as u32, feature: s.feature as u16, default_left };
             queue.push_back(Pending { node: li, start: p.start, end: p.start + nl, depth: p.depth + 1, g: gl, h: hl });
             queue.push_back(Pending { node: ri, start: p.start + nl, end: p.end, depth: p.depth + 1, g: p.g - gl, h: p.h - hl });
         }
@@ -600,7 +626,7 @@ impl FileModel {
                         split_feature: t.nodes.iter().map(|n| if n.feature == LEAF { -1 } else { n.feature as i64 }).collect(),
                         value: t.nodes.iter().map(|n| n.value).collect(),
                         left: t.nodes.iter().map(|n| if n.feature == LEAF { -1 } else { n.left as i64 }).collect(),
-                        right: t.nodes.iter().map(|n| if n.feature == LEAF { -1 } else { n.right as i64 }).collect(),
+                        right: t.nodes.iter().map(|n| if n.feature == LEAF { -1 } else { n.left as i64 + 1 }).collect(),
                         default_left: t.nodes.iter().map(|n| n.default_left).collect(),
                     })
                     .collect(),
@@ -673,5 +699,44 @@ impl Fit {
         }
         let r = if vp > 0.0 && vt > 0.0 { cov / (vp * vt).sqrt() } else { f64::NAN };
         Fit { rows: m, rmse: (se / mf).sqrt(), r, rms_target: (st / mf).sqrt() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The arrays walked as given (two child indices per node), to check the relayout.
+    fn walk(f: &[i64], v: &[f64], l: &[i64], r: &[i64], dl: &[bool], x: &[f64]) -> f64 {
+        let mut i = 0usize;
+        while l[i] >= 0 {
+            let xv = x[f[i] as usize];
+            let go_left = if xv.is_nan() { dl[i] } else { xv < v[i] };
+            i = if go_left { l[i] } else { r[i] } as usize;
+        }
+        v[i]
+    }
+
+    #[test]
+    fn imported_trees_in_any_order_are_laid_out_with_adjacent_children() {
+        // Node 0 splits to 3 (left) and 1 (right); node 1 to 5 and 2; node 4 is unreachable.
+        let f = [0, 1, -1, -1, -1, -1];
+        let v = [0.5, -1.0, 10.0, 20.0, 99.0, 30.0];
+        let l = [3, 5, -1, -1, -1, -1];
+        let r = [1, 2, -1, -1, -1, -1];
+        let dl = [true, false, false, false, false, false];
+        let t = Tree::from_arrays("t", 2, &f, &v, &l, &r, &dl).unwrap();
+        assert_eq!(t.n_nodes(), 5, "the unreachable node is dropped");
+        assert_eq!(std::mem::size_of::<Node>(), 16);
+        for x in [[0.0, 0.0], [1.0, -2.0], [1.0, 0.0], [f64::NAN, 5.0], [2.0, f64::NAN], [0.5, -1.0]] {
+            assert_eq!(t.predict(&x), walk(&f, &v, &l, &r, &dl, &x), "x = {x:?}");
+            assert_eq!(t.predict_f32(&x), walk(&f, &v, &l, &r, &dl, &x) as f32, "x = {x:?}");
+        }
+        // A node with two parents is not a tree.
+        let l2 = [1, 3, 3, -1, -1, -1];
+        let r2 = [2, 4, 5, -1, -1, -1];
+        let f2 = [0, 0, 0, -1, -1, -1];
+        let err = Tree::from_arrays("t", 2, &f2, &v, &l2, &r2, &dl).unwrap_err();
+        assert!(err.contains("child of two nodes"), "{err}");
     }
 }
