@@ -11,11 +11,8 @@
 #        PARAMS     params file [default: services/core/robots/ur5_ntnu_params.toml]
 set -euo pipefail
 
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-bin="${WRENCHFLOW:-${CARGO_TARGET_DIR:-$here/target}/debug/wrenchflow}"
-data="${DATA:-/work/shared/data}/ur5-ntnu"
+. "$(dirname "${BASH_SOURCE[0]}")/ur5_common.sh"
 params="${PARAMS:-$here/services/core/robots/ur5_ntnu_params.toml}"
-[ -x "$bin" ] || { echo "ur5_false_stops.sh: no binary at $bin (cargo build -p wrenchflow)" >&2; exit 2; }
 out="$(mktemp -d)"
 
 files=(movement_no1 movement_no2 movement_no4_acc movement_no5_acc_slow_no_disturbance

@@ -15,11 +15,8 @@
 #        IDENTIFY_EXTRA extra flags for `wrenchflow identify` (word-split)
 set -euo pipefail
 
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-bin="${WRENCHFLOW:-${CARGO_TARGET_DIR:-$here/target}/debug/wrenchflow}"
-data="${DATA:-/work/shared/data}/ur5-ntnu"
+. "$(dirname "${BASH_SOURCE[0]}")/ur5_common.sh"
 out="${OUT:-$(mktemp -d)}"
-[ -x "$bin" ] || { echo "ur5_real.sh: no binary at $bin (cargo build -p wrenchflow)" >&2; exit 2; }
 mkdir -p "$out"
 
 tune=(movement_no1 movement_no2 movement_no4_acc movement_no5_acc_slow_no_disturbance

@@ -117,24 +117,30 @@ fn map_tau(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig, prior: Opt
     let sigma_max = s2_max.sqrt();
     if let Some(p) = prior {
         debug_assert_eq!(p.tau_sigma.len(), n);
-        let var = |j: usize| p.tau_sigma[j] * p.tau_sigma[j] + extra_std.get(j).map_or(0.0, |e| e * e);
-        // A = J Σ_τ⁻¹ Jᵀ + Σ_f⁻¹, b = J Σ_τ⁻¹ τ.
+        // A = J Σ_τ⁻¹ Jᵀ + Σ_f⁻¹, b = J Σ_τ⁻¹ τ: one joint (one column of J) at a time, so
+        // each joint's 1/σ² is formed once.
         let mut a = Matrix6::<f64>::zeros();
         let mut b = Vector6::<f64>::zeros();
+        for j in 0..n {
+            let w = 1.0 / (p.tau_sigma[j] * p.tau_sigma[j] + extra_std.get(j).map_or(0.0, |e| e * e));
+            for r in 0..6 {
+                let jr = jacobian[r * n + j] * w;
+                b[r] += jr * tau_ext[j];
+                for c in r..6 {
+                    a[(r, c)] += jr * jacobian[c * n + j];
+                }
+            }
+        }
         for r in 0..6 {
-            let row_r = &jacobian[r * n..(r + 1) * n];
-            b[r] = (0..n).map(|j| row_r[j] * tau_ext[j] / var(j)).sum();
-            for c in r..6 {
-                let row_c = &jacobian[c * n..(c + 1) * n];
-                let v: f64 = (0..n).map(|j| row_r[j] * row_c[j] / var(j)).sum();
-                a[(r, c)] = v;
-                a[(c, r)] = v;
+            for c in r + 1..6 {
+                a[(c, r)] = a[(r, c)];
             }
             let s = if r < 3 { p.force_sigma } else { p.moment_sigma };
             a[(r, r)] += 1.0 / (s * s);
         }
-        // PD by construction (Σ_f⁻¹ > 0); Cholesky fails only on non-finite input.
-        let f = a.cholesky().map(|c| c.solve(&b)).unwrap_or_else(Vector6::zeros);
+        // PD by construction (Σ_f⁻¹ > 0): Cholesky fails only on non-finite input, which
+        // then gives a non-finite wrench as the DLS does, never a plausible zero.
+        let f = a.cholesky().map(|c| c.solve(&b)).unwrap_or_else(|| Vector6::repeat(f64::NAN));
         return MappedWrench {
             wrench: [f[0], f[1], f[2], f[3], f[4], f[5]],
             condition_number: if sigma_min > 0.0 { sigma_max / sigma_min } else { f64::INFINITY },

@@ -82,12 +82,15 @@ impl EstimatorArgs {
         self.id.clone().unwrap_or_else(|| self.algo.clone())
     }
     pub fn build(&self, n: usize) -> anyhow::Result<Box<dyn Estimator>> {
-        estimator::build(&self.algo, n, &self.params()?).map_err(|e| anyhow::anyhow!("--algo {}: {e}", self.algo))
+        self.build_with(n, &self.params()?)
+    }
+    fn build_with(&self, n: usize, p: &EstimatorParams) -> anyhow::Result<Box<dyn Estimator>> {
+        estimator::build(&self.algo, n, p).map_err(|e| anyhow::anyhow!("--algo {}: {e}", self.algo))
     }
     /// [`Self::build`] for `robot`, wrapped in the stiction dead-zone of its friction model.
     pub fn build_for(&self, robot: &wrenchflow_core::model::Robot) -> anyhow::Result<Box<dyn Estimator>> {
         let p = EstimatorParams { velocity_timing: robot.config.velocity_timing, ..self.params()? };
-        let est = estimator::build(&self.algo, robot.model.nv, &p).map_err(|e| anyhow::anyhow!("--algo {}: {e}", self.algo))?;
+        let est = self.build_with(robot.model.nv, &p)?;
         estimator::StictionDeadband::wrap_for(est, robot, self.stiction_band).map_err(|e| anyhow::anyhow!("--stiction-band: {e}"))
     }
 }

@@ -111,8 +111,8 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     let opts = args.options(robot.model.nv)?;
     let cmd: Vec<String> = std::env::args().collect();
     let mut header = format!("Produced by: {}\n", cmd.join(" "));
+    let wire = args.robot.wire_name(&robot);
     let mut report = if args.choose_timing {
-        let wire = args.robot.wire_name(&robot);
         // The grid follows the shortest median period (a log that drops rows has a longer one).
         let mut period = f64::INFINITY;
         for p in &args.input {
@@ -131,7 +131,6 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         identify::identify(&robot, &args.input, &opts).map_err(|e| anyhow::anyhow!(e))?
     };
     if args.sigma_from_estimate {
-        let wire = args.robot.wire_name(&robot);
         let mut identified = robot.clone();
         identify::apply(&mut identified, &report.params).map_err(|e| anyhow::anyhow!(e))?;
         let sigma = estimator_sigma(&identified, &wire, &args.input, opts.min_speed)?;

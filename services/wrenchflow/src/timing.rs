@@ -21,7 +21,7 @@
 
 use std::path::PathBuf;
 
-use wrenchflow_core::identify::{self, IdentifyOptions, IdentifyReport};
+use wrenchflow_core::identify::{self, IdentifyOptions, IdentifyReport, Recording};
 use wrenchflow_core::model::{Robot, VelocityTiming};
 
 use crate::estimate::{estimate_with, PipelineArgs};
@@ -62,12 +62,15 @@ pub fn choose(
     mut progress: impl FnMut(&TimingRow),
 ) -> anyhow::Result<TimingChoice> {
     anyhow::ensure!(!lags.is_empty(), "--choose-timing: no lag to try");
+    anyhow::ensure!(!inputs.is_empty(), "--choose-timing: no input recordings");
+    // Read once; each candidate's identification aligns its own copy by its lag.
+    let recs: Vec<Recording> = inputs.iter().map(|p| Recording::from_csv(p, robot.n())).collect::<Result<_, _>>().map_err(|e| anyhow::anyhow!(e))?;
     let mut rows: Vec<TimingRow> = Vec::new();
     let mut best: Option<(usize, IdentifyReport)> = None;
     for timing in [VelocityTiming::BackwardDifference, VelocityTiming::AtSample] {
         for &lag in lags {
             let o = IdentifyOptions { torque_lag_s: Some(lag), velocity_timing: Some(timing), ..opts.clone() };
-            let report = identify::identify(robot, inputs, &o).map_err(|e| anyhow::anyhow!("lag {lag} s, {timing:?}: {e}"))?;
+            let report = identify::identify_recordings(robot, &recs, &o).map_err(|e| anyhow::anyhow!("lag {lag} s, {timing:?}: {e}"))?;
             let mut r = robot.clone();
             identify::apply(&mut r, &report.params).map_err(|e| anyhow::anyhow!(e))?;
             let (mut ss, mut count, mut false_stops) = (0.0, 0usize, 0usize);

@@ -1,8 +1,8 @@
 //! `svr`: papers/000's learned estimator. Per joint, an ε-SVR with an RBF kernel maps
 //! (position error, previous position error, joint velocity) to τ_ext, where the position
-//! error is commanded − measured position (eq. 14) and the previous error is carried as
-//! the increment e_k − e_{k−1} (see `learn::svr::FEATURES`) and the velocity the one the dynamics
-//! stage passes on (eq. 15: the drive's finite difference unless `--qd-cutoff` filters it).
+//! error is commanded − measured position (eq. 14), the previous error is carried as the
+//! increment e_k − e_{k−1} (see `learn::svr::FEATURES`), and the velocity is the one the
+//! dynamics stage passes on (eq. 15: the drive's finite difference unless `--qd-cutoff` filters it).
 //! No dynamic model enters: the regression learns how the arm's position controller
 //! yields to an external load. The model comes from `wrenchflow train svr`
 //! (`crate::learn::svr_train`), which computes its inputs with the same `Features`.
