@@ -1,0 +1,127 @@
+#!/usr/bin/env python3
+"""Where an estimate's |F| error sits: the breakdowns quoted in the closing notes.
+
+Usage:
+  error_breakdown.py startup RECORDING.csv EST.csv
+      |F| RMSE (truth fext_*) over the whole file, its first 0.2 s and the rest.
+  error_breakdown.py transitions EST_DIR NAME...
+      ur5-ntnu free-motion files (reference 0, both sides tared over 20 rows), moving rows
+      split into those within 0.3 s of a joint leaving rest or reversing and the rest.
+      EST_DIR/NAME.csv is the estimate of DATA/ur5-ntnu/NAME.csv.
+  error_breakdown.py by-reference RECORDING.csv EST.csv
+      F/T file: bias and RMSE of tared |F| by the tared sensor |F| (5 N bins).
+  error_breakdown.py chatter RECORDING.csv
+      per joint, RMS of tau_ext truth minus its centred 3- and 11-sample means.
+  error_breakdown.py events RECORDING.csv EST.csv
+      collision events (rising edges) with |F|, UR's |F| and max |qd| there; peaks > 25 N
+      per 0.5 s window.
+Env: DATA [default: /work/shared/data].
+"""
+import csv
+import math
+import os
+import sys
+
+DATA = os.environ.get("DATA", "/work/shared/data")
+AX = ("fx", "fy", "fz")
+
+
+def rows(path):
+    return list(csv.DictReader(open(path)))
+
+
+def tared_norm(rs, prefix, n=20):
+    tare = [sum(float(r[prefix + a]) for r in rs[:n]) / n for a in AX]
+    return [math.sqrt(sum((float(r[prefix + a]) - tare[i]) ** 2 for i, a in enumerate(AX))) for r in rs]
+
+
+def norm(r, prefix):
+    return math.sqrt(sum(float(r[prefix + a]) ** 2 for a in AX))
+
+
+def joints(header, prefix):
+    """How many columns prefix1..prefixN the header has (qd_target_* is not qd_*)."""
+    return sum(1 for k in header if k.startswith(prefix) and k[len(prefix):].isdigit())
+
+
+def rms(v):
+    return math.sqrt(sum(x * x for x in v) / len(v)) if v else float("nan")
+
+
+def startup(rec, est):
+    d, e = rows(rec), rows(est)
+    t0 = float(d[0]["t"])
+    err = [(float(a["t"]) - t0, norm(b, "fext_") - norm(a, "fext_")) for a, b in zip(d, e)]
+    print(f"all {rms([x for _, x in err]):.3f} first0.2 {rms([x for t, x in err if t < 0.2]):.3f} after {rms([x for t, x in err if t >= 0.2]):.3f}")
+
+
+def transitions(est_dir, names):
+    for f in names:
+        d, e = rows(f"{DATA}/ur5-ntnu/{f}.csv"), rows(f"{est_dir}/{f}.csv")
+        n = min(len(d), len(e))
+        fe = tared_norm(e[:n], "fext_")
+        n_j = joints(d[0], "qd_")
+        last, prev = [-1e9] * n_j, [0.0] * n_j
+        ss = {True: [], False: []}
+        for k in range(n):
+            t = float(d[k]["t"])
+            qd = [float(d[k][f"qd_{j + 1}"]) for j in range(n_j)]
+            for j in range(n_j):
+                if abs(qd[j]) < 0.01 or qd[j] * prev[j] < 0:
+                    last[j] = t
+                prev[j] = qd[j]
+            if max(abs(v) for v in qd) <= 0.01:
+                continue
+            tr = any(abs(qd[j]) > 0.01 and t - last[j] < 0.3 for j in range(n_j))
+            ss[tr].append(fe[k])
+        print(f"{f:45s} moving rms {rms(ss[True] + ss[False]):.2f}; within 0.3 s of a start/reversal: {len(ss[True])} rows rms {rms(ss[True]):.2f}; steady: {len(ss[False])} rows rms {rms(ss[False]):.2f}")
+
+
+def by_reference(rec, est):
+    d, e = rows(rec), rows(est)
+    fe, fs = tared_norm(e, "fext_"), tared_norm(d, "ft_")
+    total = sum((a - b) ** 2 for a, b in zip(fe, fs))
+    for lo, hi in [(0, 5), (5, 15), (15, 30), (30, 50), (50, 1e9)]:
+        s = [a - b for a, b in zip(fe, fs) if lo <= b < hi]
+        if s:
+            print(f"sensor |F| {lo}-{hi:g} N: n {len(s)} bias {sum(s) / len(s):+.2f} rms {rms(s):.2f} share of squared error {sum(x * x for x in s) / total:.2f}")
+
+
+def chatter(rec):
+    d = rows(rec)
+    n_j = joints(d[0], "tau_ext_")
+    for w in (3, 11):
+        out = []
+        for j in range(1, n_j + 1):
+            x = [float(r[f"tau_ext_{j}"]) for r in d]
+            h = w // 2
+            dev = [x[k] - sum(x[k - h:k + h + 1]) / w for k in range(w, len(x) - w)]
+            out.append(rms(dev))
+        print(f"{w}-sample centred mean: truth tau_ext chatter per joint " + " ".join(f"{v:.3f}" for v in out) + f" max {max(out):.3f}")
+
+
+def events(rec, est):
+    d, e = rows(rec), rows(est)
+    fe, fv = tared_norm(e, "fext_"), tared_norm(d, "vendor_")
+    n_j = joints(d[0], "qd_")
+    prev, out = False, []
+    for k, r in enumerate(e):
+        c = r["collision"] == "1"
+        if c and not prev:
+            qd = max(abs(float(d[k][f"qd_{j + 1}"])) for j in range(n_j))
+            out.append(f"{float(r['t']):.2f}(F{fe[k]:.0f},UR{fv[k]:.0f},qd{qd:.2f})")
+        prev = c
+    peaks = [round(max(fe[k:k + 62])) for k in range(0, len(fe), 62) if max(fe[k:k + 62]) > 25]
+    print(f"events {len(out)}: {' '.join(out)}")
+    print(f"peaks > 25 N per 0.5 s window: {peaks}")
+
+
+if __name__ == "__main__":
+    cmd, args = sys.argv[1] if len(sys.argv) > 1 else "", sys.argv[2:]
+    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events}
+    if cmd == "transitions" and len(args) >= 2:
+        transitions(args[0], args[1:])
+    elif cmd in fns:
+        fns[cmd](*args)
+    else:
+        sys.exit(__doc__)
