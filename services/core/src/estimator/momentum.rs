@@ -50,20 +50,26 @@
 //! per-robot constant. When any joint's |d_j| exceeds `switch_sigma`·σ_j (6σ: for
 //! Gaussian noise 2·10⁻⁹ per joint and sample) the estimator switches to *fast mode* for
 //! `hold` (2.5 fast time constants): every joint publishes the fast stage and the output
-//! stage is re-seeded to it each sample (observer state and filter state set to the
-//! steady state at that value). When the hold ends, the output stage continues from
-//! where the fast one had got to, with its own low noise — no lingering lag, no jump.
+//! stage's residual is re-seeded to it each sample (its filter, which runs ahead of the
+//! observer, keeps its own history: see [`Stage`]). When the hold ends, the output stage
+//! continues from where the fast one had got to, with its own low noise — no lingering
+//! lag, no jump.
 //! All joints switch together so the wrench keeps its direction through the change.
 //! σ is not updated while in fast mode (the change is not noise). Fast mode is normal
 //! operation: it does not clear `warmed_up` (a force controller that holds while its
 //! estimator is not warmed up must not drop out at each switch — friction flipping at a
 //! turning point is a real change of the residual and does switch).
 //!
-//! Start-up: the residual starts at the quasi-static value −(τ − β) (right for an arm
-//! at rest under a load; wrong by M q̈ if it starts mid-motion), and the first output
-//! lag (≈ 18 ms) runs in fast mode, so a wrong start decays at the fast stage's rate;
-//! σ is learnt from then on (no switch before 20 samples of it). A start mid-motion
-//! costs ≈ 60 ms of fast-stage noise (≈ 2–3 N |F| on these arms), once.
+//! Start-up: both stages start from no contact, r(0) = 0, with their filters' history
+//! at 0, and the first output lag (≈ 18 ms) runs in fast mode, so a load present at the
+//! start shows at the fast stage's rate; σ is learnt from then on (no switch before 20
+//! samples of it). The alternative, the quasi-static −(τ − β), is wrong by ṗ = M q̈ + Ṁ q̇
+//! when the stream starts mid-motion, and on a real arm at rest it reads the static
+//! friction as external torque. Measured with an env-gated scratch build, |F| RMSE
+//! (`scripts/accuracy.sh momentum`, `scripts/ur5_real.sh`), no contact vs quasi-static:
+//! Panda free_motion 0.259 vs 0.298 N, payload (loaded from the start) 0.264 vs 0.128 N;
+//! real UR5 movement_no8 (tune) 6.44 vs 7.27 N, movement_no9 (check) 12.03 vs 13.16 N
+//! in motion.
 //!
 //! Lag (1 kHz defaults, K = 150, 20 Hz; fast K = 300, 80 Hz): the output stage's
 //! low-frequency lag is 1/K + √2/(2π f_c) ≈ 6.7 + 11.3 = 18 ms (it follows slow
@@ -83,13 +89,46 @@ use crate::filter::{LowPass2, NoiseScale};
 /// only keeps noise-free (simulated) input from switching on rounding errors.
 const SIGMA_FLOOR: f64 = 1e-3;
 
-/// One observer with an optional low-pass of its residual, for every joint.
+/// One observer with an optional low-pass, for every joint, in residual-rate form.
+///
+/// The textbook recursion r_k = K (p_k − p_0 − I_k) is the Euler step r_k = r_{k−1} +
+/// K Δt_k (ė_k − r_{k−1}) of ṙ = K (τ_ext − r), with ė_k the torque the model does not
+/// explain over the period just ended (Δp_k/Δt_k − (τ − β)). Here the step is
+/// r_k = r_{k−1} + (1 − ρ^(Δt_k/T)) (ė_k − r_{k−1}) with ρ = 1 − K T at the nominal period
+/// T: the Euler step exactly at T (so the design and its tests are unchanged), and on a
+/// longer row the pole the Euler recursion would have after Δt/T steps of T, never
+/// negative. The Euler step itself rings on a long row: the NTNU logs' 24 ms rows give
+/// K Δt = 1.2 for the fast stage at 125 Hz, a factor 1 − K Δt of −0.2 (a false stop in
+/// `movement_no1`). The low-pass is applied to ė, not to r:
+/// the two are the same linear system (it commutes), but only this order can be
+/// re-seeded cleanly. Re-seeding r = v in the other order sets I against the
+/// *instantaneous* p, which freezes that sample's velocity noise K·M·δq̇ into the
+/// residual as an offset that then decays over 1/K, after every fast-mode exit (unit
+/// mass, σ_q 1e-5 rad: 0.52 N·m RMS over the 40 ms after the exit, against 0.18 here and
+/// 0.03 in steady state). Here a seed only sets r; the filter keeps its own (smooth)
+/// history of ė, so what is left is the fast stage's own noise at the exit.
+///
+/// On uneven rows (the NTNU UR5 logs alternate 8 and 24 ms) ė is formed as the ratio of
+/// the low-passed impulse Δp − (τ − β)Δt to the low-passed Δt: a constant τ_ext stays
+/// exact, and a short row's Δp noise is not divided by its short Δt before it is
+/// averaged with the long rows' (filtering Δp/Δt directly doubled the fast stage's noise
+/// there and cost a false stop in `movement_no1`). At a constant rate it is the plain
+/// low-pass of ė.
 struct Stage {
     gain: Vec<f64>,
-    integral: Vec<f64>,
-    p0: Vec<f64>,
-    r: Vec<f64>,
-    lp: Option<LowPass2>,
+    /// −ln ρ / T per joint (K itself where K T ≥ 1, which has no Euler pole to keep).
+    rate_k: Vec<f64>,
+    /// 1 − ρ^(Δt/T) per joint, for the Δt it was last formed at.
+    alpha: Vec<f64>,
+    alpha_dt: f64,
+    p_prev: Vec<f64>,
+    /// Impulse of this step (scratch), then its low-pass.
+    imp: Vec<f64>,
+    imp_lp: Vec<f64>,
+    lp: Option<(LowPass2, LowPass2)>,
+    /// Residual the filters' history starts at, primed on the first period (its Δt).
+    r0: Vec<f64>,
+    primed: bool,
     y: Vec<f64>,
 }
 
@@ -100,48 +139,75 @@ impl Stage {
         }
         let n = gain.len();
         let lp = match cutoff_hz {
-            Some(fc) => Some(LowPass2::butterworth(n, fc, sample_hz)?),
+            Some(fc) => Some((LowPass2::butterworth(n, fc, sample_hz)?, LowPass2::butterworth(1, fc, sample_hz)?)),
             None => None,
         };
-        Ok(Stage { gain, integral: vec![0.0; n], p0: vec![0.0; n], r: vec![0.0; n], lp, y: vec![0.0; n] })
+        let z = vec![0.0; n];
+        let period = 1.0 / sample_hz;
+        let rate_k = gain.iter().map(|k| if k * period < 1.0 { -(-k * period).ln_1p() / period } else { *k }).collect();
+        Ok(Stage { gain, rate_k, alpha: z.clone(), alpha_dt: f64::NAN, p_prev: z.clone(), imp: z.clone(), imp_lp: z.clone(), lp, r0: z.clone(), primed: false, y: z })
     }
 
     /// Low-frequency lag of the slowest joint, s.
     fn lag(&self) -> f64 {
         let k_min = self.gain.iter().cloned().fold(f64::INFINITY, f64::min);
-        1.0 / k_min + self.lp.as_ref().map_or(0.0, |f| f.lag())
+        1.0 / k_min + self.lp.as_ref().map_or(0.0, |f| f.0.lag())
     }
 
-    /// Starts at residual `r0` (per joint) with momentum `p`.
+    /// Starts at residual `r0` (per joint) with momentum `p`, as if it had been steady
+    /// there (the filters' history of ė at `r0`).
     fn start(&mut self, p: &[f64], r0: &[f64]) {
-        self.p0.copy_from_slice(p);
-        self.r.copy_from_slice(r0);
-        self.integral.fill(0.0);
-        if let Some(f) = &mut self.lp {
-            f.reset_to(r0);
-        }
+        self.p_prev.copy_from_slice(p);
+        self.r0.copy_from_slice(r0);
+        self.primed = false;
         self.y.copy_from_slice(r0);
     }
 
-    /// One step: momentum `p` now, `u` = τ − β of the period just ended, `dt` s.
+    /// One step: momentum `p` now, `u` = τ − β of the period just ended, `dt` s (a
+    /// period of zero is skipped: its impulse is counted with the next one).
     fn step(&mut self, p: &[f64], u: &[f64], dt: f64) {
-        for i in 0..self.r.len() {
-            self.integral[i] += (u[i] + self.r[i]) * dt;
-            self.r[i] = self.gain[i] * (p[i] - self.p0[i] - self.integral[i]);
+        if !(dt > 0.0) {
+            return;
         }
-        match &mut self.lp {
-            Some(f) => f.step(&self.r, &mut self.y),
-            None => self.y.copy_from_slice(&self.r),
+        for i in 0..self.imp.len() {
+            self.imp[i] = p[i] - self.p_prev[i] - u[i] * dt;
+        }
+        self.p_prev.copy_from_slice(p);
+        let span = match &mut self.lp {
+            Some((f, fdt)) => {
+                if !self.primed {
+                    for (x, r) in self.imp_lp.iter_mut().zip(&self.r0) {
+                        *x = r * dt;
+                    }
+                    f.reset_to(&self.imp_lp);
+                    fdt.reset_to(&[dt]);
+                }
+                f.step(&self.imp, &mut self.imp_lp);
+                let mut span = [dt];
+                fdt.step(&[dt], &mut span);
+                span[0]
+            }
+            None => {
+                self.imp_lp.copy_from_slice(&self.imp);
+                dt
+            }
+        };
+        self.primed = true;
+        if dt != self.alpha_dt {
+            for (a, k) in self.alpha.iter_mut().zip(&self.rate_k) {
+                *a = -(-k * dt).exp_m1();
+            }
+            self.alpha_dt = dt;
+        }
+        for i in 0..self.y.len() {
+            self.y[i] += self.alpha[i] * (self.imp_lp[i] / span - self.y[i]);
         }
     }
 
-    /// Re-seeds joint `i` so its residual and filter sit at `v` (steady state).
-    fn seed(&mut self, i: usize, p: f64, v: f64) {
-        self.r[i] = v;
-        self.integral[i] = p - self.p0[i] - v / self.gain[i];
-        if let Some(f) = &mut self.lp {
-            f.reset_channel(i, v);
-        }
+    /// Re-seeds joint `i`'s residual at `v`; the filters keep their history of ė (setting
+    /// it to the steady state at `v` too would freeze the fast stage's noise at the seed
+    /// instead: Panda free_motion 0.298 → 0.325 N, payload 0.128 → 0.154 N).
+    fn seed(&mut self, i: usize, v: f64) {
         self.y[i] = v;
     }
 }
@@ -158,6 +224,7 @@ pub struct MomentumObserver {
     /// τ − β of the previous sample.
     u_prev: Vec<f64>,
     u: Vec<f64>,
+    zeros: Vec<f64>,
     prev_t: Option<f64>,
     t0: f64,
     /// Fast mode until this time.
@@ -217,6 +284,7 @@ impl MomentumObserver {
             scale: NoiseScale::new(n, 1.0, 3.0, 20),
             u_prev: vec![0.0; n],
             u: vec![0.0; n],
+            zeros: vec![0.0; n],
             prev_t: None,
             t0: 0.0,
             fast_until: f64::NEG_INFINITY,
@@ -264,18 +332,14 @@ impl Estimator for MomentumObserver {
         }
         let dt = match self.prev_t {
             None => {
-                // Quasi-static start: r(0) = −(τ − β), the external torque of an arm at
-                // rest (u is only the scratch for the negated value here).
+                // Start from no contact, r(0) = 0 (module docs, "Start-up").
                 self.t0 = x.t;
                 self.u_prev.copy_from_slice(&self.u);
-                for v in self.u.iter_mut() {
-                    *v = -*v;
-                }
-                self.out_stage.start(x.momentum, &self.u);
+                self.zeros.fill(0.0);
+                self.out_stage.start(x.momentum, &self.zeros);
                 if let Some(f) = &mut self.fast {
-                    f.start(x.momentum, &self.u);
+                    f.start(x.momentum, &self.zeros);
                 }
-                self.u.copy_from_slice(&self.u_prev);
                 self.fast_until = x.t + self.warmup_s;
                 None
             }
@@ -313,7 +377,7 @@ impl Estimator for MomentumObserver {
         match &self.fast {
             Some(fast) if fast_mode => {
                 for i in 0..self.n {
-                    self.out_stage.seed(i, x.momentum[i], fast.y[i]);
+                    self.out_stage.seed(i, fast.y[i]);
                 }
             }
             _ => {}
@@ -377,8 +441,8 @@ mod tests {
     fn textbook_observer_is_a_first_order_lag() {
         let mut est = MomentumObserver::new(vec![50.0]).unwrap();
         let rows = run(&mut est, 10.0, 1.0);
-        // Quasi-static start: −(τ − β) = −0.3, then back to 0 at K.
-        assert!((rows[0].1 + 0.3).abs() < 1e-12);
+        // No contact at the start, and none until the step: exactly 0 (p integrates τ).
+        assert!(rows.iter().filter(|r| r.0 < 0.5).all(|r| r.1.abs() < 1e-9));
         // The step first shows in p at 0.501 s; m samples later the discrete first-order
         // lag has reached 1 − (1 − K dt)^m (≈ 1 − e^(−K t)).
         let at = |t: f64| rows.iter().find(|r| r.0 >= t - 1e-9).unwrap().1;
@@ -400,9 +464,14 @@ mod tests {
         // output stage alone needs ≈ 40 ms.
         let first90 = rows.iter().find(|r| r.0 >= 0.5 && r.1 >= 9.0).unwrap().0 - 0.5;
         assert!(first90 < 0.011, "90 % after {first90} s");
-        assert_eq!(est.switches(), 1);
+        // One switch for the step, and at most one more right after its exit: noise-free,
+        // σ sits at its 1e-3 N·m floor, so the 0.15 % the output stage still has to go
+        // (its filter keeps the pre-step history) re-triggers once.
+        assert!((1..=2).contains(&est.switches()), "{} switches", est.switches());
         assert!(!est.in_fast_mode());
         assert!((rows.last().unwrap().1 - 10.0).abs() < 1e-3);
+        // Leaving fast mode costs no lingering lag: within 0.2 % of the step throughout.
+        assert!(rows.iter().filter(|r| r.0 >= 0.52).all(|r| (r.1 - 10.0).abs() < 0.02));
         // No switching: the output stage alone is slower.
         let mut slow = MomentumObserver::with_params(1, &EstimatorParams { switch_sigma: f64::INFINITY, ..p }).unwrap();
         let rows = run(&mut slow, 10.0, 1.0);
@@ -426,10 +495,6 @@ mod tests {
                 let tau = [2.0 + 3.0 * t];
                 let p = [2.0 * t + 1.5 * t * t]; // ∫τ dt: the momentum at t exactly
                 est.step(&input(t, &tau, &p, &zeros, &mass, &jac), &mut out);
-                if k == 0 {
-                    // The quasi-static start assumes rest (r = −τ): start from r = 0 instead.
-                    est.out_stage.seed(0, p[0], 0.0);
-                }
                 if k > 0 {
                     worst = worst.max(out.tau_ext[0].abs());
                 }
@@ -441,6 +506,57 @@ mod tests {
         let mid = residual(crate::model::VelocityTiming::BackwardDifference);
         assert!(trap < 1e-9, "trapezoid residual {trap}");
         assert!(mid > 0.01, "midpoint pairing should read a phantom here, got {mid}");
+    }
+
+    /// A unit mass at rest whose q̇ is the backward difference of an encoder with white
+    /// noise (σ_q 1e-5 rad, 1 kHz, as the simulated recordings), no torque: leaving the
+    /// start-up's fast mode must not freeze that sample's velocity noise into the output
+    /// (K·δp, decaying over 1/K), so the 40 ms after the exit are no noisier
+    /// than the fast stage's own noise allows.
+    #[test]
+    fn leaving_fast_mode_freezes_no_velocity_noise() {
+        let params = EstimatorParams::for_rate(1000.0);
+        let (mut exit_ss, mut steady_ss, mut fast_ss, mut n_exit, mut n_steady) = (0.0, 0.0, 0.0, 0, 0);
+        let mut seed = 0x9e3779b97f4a7c15u64;
+        let mut gauss = move || {
+            // Irwin–Hall: the sum of 12 uniforms, deterministic (xorshift).
+            let mut s = -6.0;
+            for _ in 0..12 {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                s += (seed >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            s
+        };
+        for _run in 0..20 {
+            let mut est = MomentumObserver::with_params(1, &params).unwrap();
+            let exit = est.warmup_s;
+            let (zeros, mass, jac, tau) = ([0.0], [1.0], [0.0; 6], [0.0]);
+            let mut out = EstimatorOutput::new(1);
+            let mut q_prev = 1e-5 * gauss();
+            for k in 0..1000 {
+                let t = k as f64 * 1e-3;
+                let q = 1e-5 * gauss();
+                let p = [(q - q_prev) / 1e-3];
+                q_prev = q;
+                est.step(&input(t, &tau, &p, &zeros, &mass, &jac), &mut out);
+                let v = out.tau_ext[0];
+                if t > exit && t <= exit + 0.04 {
+                    exit_ss += v * v;
+                    n_exit += 1;
+                } else if t >= 0.5 {
+                    steady_ss += v * v;
+                    fast_ss += est.fast.as_ref().unwrap().y[0].powi(2);
+                    n_steady += 1;
+                }
+            }
+        }
+        let rms = |ss: f64, n: usize| (ss / n as f64).sqrt();
+        let (exit, steady, fast) = (rms(exit_ss, n_exit), rms(steady_ss, n_steady), rms(fast_ss, n_steady));
+        // What is left is the fast stage's own noise at the exit, decaying over 1/K
+        // (≈ 0.3 of its RMS over 40 ms); freezing K·δp as well doubles it.
+        assert!(exit < 0.5 * fast, "after the exit {exit} N·m, fast stage {fast} N·m (output steady {steady})");
     }
 
     #[test]
