@@ -28,7 +28,13 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     let mut b = Browser::launch_blank().await;
     let p = ports(14);
     let wire = "ur5dash";
-    let spec = sim_graph_spec(wire, p[0], 90.0);
+    let mut spec = sim_graph_spec(wire, p[0], 90.0);
+    // This test is about the page following operator swaps. The 1 kHz graph next to
+    // chromium starves a 2-core host, and the two healthy estimators then drift 20+
+    // samples apart, which failed over right after a swap in 3 of 4 runs on one CI-class
+    // machine. Fail-over is live_swap's subject; here the deadline is as loose as the
+    // mapper allows (its ring holds 256 samples), and under the monitor's 50 ms.
+    spec.mapper_extra = vec!["--deadline-samples".into(), "120".into(), "--deadline-ms".into(), "45".into()];
     let hub = session(&spec.hub_args()).await;
     let _graph = spawn_graph(&spec);
     wait_for_wrench(&hub, wire, Duration::from_secs(60)).await;

@@ -21,7 +21,9 @@
 //! - not lagging: its last seq is within `deadline_samples` of the newest seq seen.
 //!
 //! Deadline of the active instance: it must deliver seq N within `deadline_samples`
-//! samples or `deadline_s` seconds of another instance delivering N; meanwhile the
+//! samples (counted only while it is silent for over a quarter of `deadline_s`: a
+//! burst of another instance's samples does not fail over one that still delivers) or
+//! `deadline_s` seconds of another instance delivering N; meanwhile the
 //! active stream waits, so both bounds are kept well below the safety monitor's
 //! staleness deadline (the shell's defaults: 0.4 of it). (Both criteria are
 //! relative to another instance: when every instance is silent the source or the model
@@ -353,8 +355,12 @@ impl Selector {
         if last >= n || self.late_for == Some(n) {
             return;
         }
-        // K samples from N on delivered by others, none of them by the active one.
-        let by_samples = newest + 1 >= n + self.cfg.deadline_samples;
+        // K samples from N on delivered by others, none of them by the active one, which
+        // has also been silent for a quarter of the time bound: an active instance that
+        // still delivers, only some samples behind another one's burst (two healthy
+        // processes drifting apart on a loaded host), is judged by the time bound alone.
+        let silent = now_s - self.instances[a].last_at > 0.25 * self.cfg.deadline_s;
+        let by_samples = silent && newest + 1 >= n + self.cfg.deadline_samples;
         let (s, t) = self.first_seen[(n % self.first_seen.len() as u64) as usize];
         let by_time = s == n && now_s - t > self.cfg.deadline_s;
         if !(by_samples || by_time) {
@@ -675,6 +681,26 @@ mod tests {
             out.extend(feed(&mut s, "b", q, 0.5 + q as f64 * DT));
         }
         assert!(out.iter().all(|x| x.0 == "b"), "{out:?}");
+    }
+
+    #[test]
+    fn a_burst_of_the_standby_does_not_fail_over_an_active_that_delivers() {
+        // a delivers every period; b, delayed, delivers 1..=30 at once while a has only
+        // reached 10: 20 samples ahead, but a was silent for less than 2.5 ms.
+        let mut s = two(&["b"]);
+        let mut out = Vec::new();
+        for q in 1..=10 {
+            out.extend(feed(&mut s, "a", q, q as f64 * DT));
+        }
+        for q in 1..=30 {
+            out.extend(feed(&mut s, "b", q, 10.0 * DT + 1e-5 * q as f64));
+        }
+        s.tick(10.0 * DT + 1e-3);
+        assert!(s.is_active("a"));
+        assert!(s.take_switches().is_empty());
+        // Once a is silent for longer, the samples bound applies again.
+        s.tick(10.0 * DT + 0.0026);
+        assert!(s.is_active("b"));
     }
 
     #[test]
