@@ -101,11 +101,11 @@ const SIGMA_FLOOR: f64 = 1e-3;
 /// K Δt = 1.2 for the fast stage at 125 Hz, a factor 1 − K Δt of −0.2 (a false stop in
 /// `movement_no1`). The low-pass is applied to ė, not to r:
 /// the two are the same linear system (it commutes), but only this order can be
-/// re-seeded cleanly. Re-seeding r = v in the other order sets I against the
-/// *instantaneous* p, which freezes that sample's velocity noise K·M·δq̇ into the
-/// residual as an offset that then decays over 1/K, after every fast-mode exit (unit
-/// mass, σ_q 1e-5 rad: 0.52 N·m RMS over the 40 ms after the exit, against 0.18 here and
-/// 0.03 in steady state). Here a seed only sets r; the filter keeps its own (smooth)
+/// re-seeded cleanly. In the other order a seed must also set the filter's whole state
+/// to the seed value, which freezes the fast stage's noise at that sample into the
+/// output, to decay over the output stage's lag after every fast-mode exit (unit mass,
+/// σ_q 1e-5 rad: 0.52 N·m RMS over the 40 ms after the exit, against 0.18 here and 0.03
+/// in steady state). Here a seed only sets r; the filter keeps its own (smooth)
 /// history of ė, so what is left is the fast stage's own noise at the exit.
 ///
 /// On uneven rows (the NTNU UR5 logs alternate 8 and 24 ms) ė is formed as the ratio of
@@ -510,8 +510,8 @@ mod tests {
 
     /// A unit mass at rest whose q̇ is the backward difference of an encoder with white
     /// noise (σ_q 1e-5 rad, 1 kHz, as the simulated recordings), no torque: leaving the
-    /// start-up's fast mode must not freeze that sample's velocity noise into the output
-    /// (K·δp, decaying over 1/K), so the 40 ms after the exit are no noisier
+    /// start-up's fast mode must not freeze the fast stage's noise of that sample into the
+    /// output's filter, so the 40 ms after the exit are no noisier
     /// than the fast stage's own noise allows.
     #[test]
     fn leaving_fast_mode_freezes_no_velocity_noise() {
@@ -555,7 +555,7 @@ mod tests {
         let rms = |ss: f64, n: usize| (ss / n as f64).sqrt();
         let (exit, steady, fast) = (rms(exit_ss, n_exit), rms(steady_ss, n_steady), rms(fast_ss, n_steady));
         // What is left is the fast stage's own noise at the exit, decaying over 1/K
-        // (≈ 0.3 of its RMS over 40 ms); freezing K·δp as well doubles it.
+        // (≈ 0.3 of its RMS over 40 ms); freezing it in the filter as well triples it.
         assert!(exit < 0.5 * fast, "after the exit {exit} N·m, fast stage {fast} N·m (output steady {steady})");
     }
 
