@@ -63,7 +63,10 @@
 //! Start-up: both stages start from no contact, r(0) = 0, with their filters' history
 //! at 0, and the first output lag (≈ 18 ms) runs in fast mode, so a load present at the
 //! start shows at the fast stage's rate; σ is learnt from then on (no switch before 20
-//! samples of it). The alternative, the quasi-static −(τ − β), is wrong by ṗ = M q̈ + Ṁ q̇
+//! samples of it). Over the same 18 ms the momentum the observer measures from is
+//! refined by a least-squares fit ([`StartReference`], backward-difference q̇ only):
+//! Panda free_motion 0.259 → 0.233 N, sinusoidal 0.502 → 0.449 N, constant 0.600 →
+//! 0.571 N, but sim-ur5 free_motion 0.202 → 0.238 N (`scripts/accuracy.sh momentum`). The alternative, the quasi-static −(τ − β), is wrong by ṗ = M q̈ + Ṁ q̇
 //! when the stream starts mid-motion, and on a real arm at rest it reads the static
 //! friction as external torque. Measured with an env-gated scratch build, |F| RMSE
 //! (`scripts/accuracy.sh momentum`, `scripts/ur5_real.sh`), no contact vs quasi-static:
@@ -164,13 +167,14 @@ impl Stage {
     }
 
     /// One step: momentum `p` now, `u` = τ − β of the period just ended, `dt` s (a
-    /// period of zero is skipped: its impulse is counted with the next one).
-    fn step(&mut self, p: &[f64], u: &[f64], dt: f64) {
+    /// period of zero is skipped: its impulse is counted with the next one), and the
+    /// change of the start's reference momentum this step ([`StartReference`]).
+    fn step(&mut self, p: &[f64], u: &[f64], dt: f64, ref_shift: &[f64]) {
         if !(dt > 0.0) {
             return;
         }
         for i in 0..self.imp.len() {
-            self.imp[i] = p[i] - self.p_prev[i] - u[i] * dt;
+            self.imp[i] = p[i] - self.p_prev[i] - u[i] * dt - ref_shift[i];
         }
         self.p_prev.copy_from_slice(p);
         let span = match &mut self.lp {
@@ -212,6 +216,79 @@ impl Stage {
     }
 }
 
+/// The momentum the observer starts from, refined over its first samples.
+///
+/// An observer measures momentum changes from p(0), so the noise of that one sample
+/// stays in the residual as −K·δp(0), decaying over 1/K: with a backward-difference q̇
+/// (σ_q̇ ≈ 0.014 rad/s at 1 kHz) that is 4 N·m on a 1 kg·m² joint at the fast stage's K
+/// = 300, the largest error of a start. The model predicts p(t) − p(0) but for the
+/// external torque, so over a short window x_j = p_j − Σ(τ − β)Δt = p(0) + ∫τ_ext + noise,
+/// and the intercept of a least-squares line through the x_j is p(0) without a bias from
+/// a constant load. The differenced noise telescopes in that fit: its σ falls like 1/k,
+/// ≈ 6× below one sample's after 18. Each step's change of the intercept is handed to
+/// the stages as a correction of the impulse, which is the same as having started from
+/// the better reference (the stages are linear); after the window it is frozen.
+struct StartReference {
+    window_s: f64,
+    active: bool,
+    t: f64,
+    s0: f64,
+    st: f64,
+    stt: f64,
+    /// Σ(τ − β)Δt, Σx, Σt·x and the intercept so far, per joint.
+    c: Vec<f64>,
+    sx: Vec<f64>,
+    stx: Vec<f64>,
+    a: Vec<f64>,
+    /// This step's change of the intercept (what the stages subtract).
+    shift: Vec<f64>,
+}
+
+impl StartReference {
+    fn new(n: usize, window_s: f64) -> Self {
+        let z = vec![0.0; n];
+        StartReference { window_s, active: false, t: 0.0, s0: 0.0, st: 0.0, stt: 0.0, c: z.clone(), sx: z.clone(), stx: z.clone(), a: z.clone(), shift: z }
+    }
+
+    fn start(&mut self, p: &[f64]) {
+        self.active = self.window_s > 0.0;
+        (self.t, self.s0, self.st, self.stt) = (0.0, 1.0, 0.0, 0.0);
+        self.c.fill(0.0);
+        self.sx.copy_from_slice(p);
+        self.stx.fill(0.0);
+        self.a.copy_from_slice(p);
+        self.shift.fill(0.0);
+    }
+
+    /// Adds the sample `p` a period `dt` after the last, `u` = τ − β of that period.
+    fn step(&mut self, p: &[f64], u: &[f64], dt: f64) {
+        self.shift.fill(0.0);
+        if !(self.active && dt > 0.0) {
+            return;
+        }
+        self.t += dt;
+        let t = self.t;
+        self.s0 += 1.0;
+        self.st += t;
+        self.stt += t * t;
+        let det = self.s0 * self.stt - self.st * self.st;
+        for i in 0..self.a.len() {
+            self.c[i] += u[i] * dt;
+            let x = p[i] - self.c[i];
+            self.sx[i] += x;
+            self.stx[i] += t * x;
+            if det > 0.0 {
+                let a = (self.sx[i] * self.stt - self.st * self.stx[i]) / det;
+                self.shift[i] = a - self.a[i];
+                self.a[i] = a;
+            }
+        }
+        if self.t >= self.window_s {
+            self.active = false;
+        }
+    }
+}
+
 pub struct MomentumObserver {
     n: usize,
     out_stage: Stage,
@@ -221,6 +298,7 @@ pub struct MomentumObserver {
     hold_s: f64,
     warmup_s: f64,
     scale: NoiseScale,
+    start_ref: StartReference,
     /// τ − β of the previous sample.
     u_prev: Vec<f64>,
     u: Vec<f64>,
@@ -273,6 +351,11 @@ impl MomentumObserver {
         // Fast mode lasts until the fast stage has settled (2.5 of its lags); the start
         // runs in fast mode for one lag of the output stage.
         let hold_s = fast.as_ref().map_or(0.0, |f| 2.5 * f.lag());
+        // Only for a backward-difference q̇: the fit's gain rests on its differenced noise
+        // (a drive's at-sample q̇ has no such structure; on the NTNU UR5 the fit cost 1.2 N
+        // of the `test` file's moving |F| error).
+        let at_sample = p.velocity_timing == crate::model::VelocityTiming::AtSample;
+        let start_window = if at_sample { 0.0 } else { out_stage.lag() };
         let warmup_s = if switching { out_stage.lag() } else { 0.0 };
         Ok(MomentumObserver {
             n,
@@ -282,6 +365,8 @@ impl MomentumObserver {
             hold_s,
             warmup_s,
             scale: NoiseScale::new(n, 1.0, 3.0, 20),
+            // Over the output stage's lag: the start's fast mode lasts as long.
+            start_ref: StartReference::new(n, start_window),
             u_prev: vec![0.0; n],
             u: vec![0.0; n],
             zeros: vec![0.0; n],
@@ -289,7 +374,7 @@ impl MomentumObserver {
             t0: 0.0,
             fast_until: f64::NEG_INFINITY,
             switches: 0,
-            at_sample: p.velocity_timing == crate::model::VelocityTiming::AtSample,
+            at_sample,
         })
     }
 
@@ -337,6 +422,7 @@ impl Estimator for MomentumObserver {
                 self.u_prev.copy_from_slice(&self.u);
                 self.zeros.fill(0.0);
                 self.out_stage.start(x.momentum, &self.zeros);
+                self.start_ref.start(x.momentum);
                 if let Some(f) = &mut self.fast {
                     f.start(x.momentum, &self.zeros);
                 }
@@ -352,9 +438,10 @@ impl Estimator for MomentumObserver {
                     self.u_prev[i] = 0.5 * (self.u_prev[i] + self.u[i]);
                 }
             }
-            self.out_stage.step(x.momentum, &self.u_prev, dt);
+            self.start_ref.step(x.momentum, &self.u_prev, dt);
+            self.out_stage.step(x.momentum, &self.u_prev, dt, &self.start_ref.shift);
             if let Some(fast) = &mut self.fast {
-                fast.step(x.momentum, &self.u_prev, dt);
+                fast.step(x.momentum, &self.u_prev, dt, &self.start_ref.shift);
                 let (slow, fast) = (&self.out_stage, &*fast);
                 let change = (0..self.n).any(|i| {
                     self.scale.ready(i) && (fast.y[i] - slow.y[i]).abs() > self.switch_sigma * self.scale.sigma(i).max(SIGMA_FLOOR)
@@ -557,6 +644,52 @@ mod tests {
         // What is left is the fast stage's own noise at the exit, decaying over 1/K
         // (≈ 0.3 of its RMS over 40 ms); freezing it in the filter as well triples it.
         assert!(exit < 0.5 * fast, "after the exit {exit} N·m, fast stage {fast} N·m (output steady {steady})");
+    }
+
+    /// The start's reference momentum: exact under a constant load from the first sample
+    /// (no bias from the load), and with a backward-difference q̇ of white encoder noise
+    /// (unit mass, σ_q 1e-5 rad, 1 kHz) far closer to the true p(0) than the first sample.
+    #[test]
+    fn start_reference_is_unbiased_under_a_load_and_averages_the_velocity_noise() {
+        let (u, load, p0) = (0.3, 5.0, 2.0);
+        let mut r = StartReference::new(1, 0.018);
+        r.start(&[p0]);
+        let mut total_shift = 0.0;
+        for k in 1..=30 {
+            let t = k as f64 * 1e-3;
+            r.step(&[p0 + (u + load) * t], &[u], 1e-3);
+            total_shift += r.shift[0];
+        }
+        assert!(!r.active, "frozen after the window");
+        assert!((r.a[0] - p0).abs() < 1e-9 && total_shift.abs() < 1e-9, "{} {total_shift}", r.a[0]);
+
+        let mut seed = 0x2545f4914f6cdd1du64;
+        let mut gauss = move || {
+            let mut s = -6.0;
+            for _ in 0..12 {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                s += (seed >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            s
+        };
+        let (mut first_ss, mut fit_ss) = (0.0, 0.0);
+        for _ in 0..200 {
+            let mut q_prev = 1e-5 * gauss();
+            let mut q = 1e-5 * gauss();
+            let p_first = (q - q_prev) / 1e-3; // true p is 0
+            r.start(&[p_first]);
+            for _ in 1..=30 {
+                q_prev = q;
+                q = 1e-5 * gauss();
+                r.step(&[(q - q_prev) / 1e-3], &[0.0], 1e-3);
+            }
+            first_ss += p_first * p_first;
+            fit_ss += r.a[0] * r.a[0];
+        }
+        let (first, fit) = ((first_ss / 200.0).sqrt(), (fit_ss / 200.0).sqrt());
+        assert!(fit < 0.3 * first, "reference σ {fit} against one sample's {first}");
     }
 
     #[test]
