@@ -109,3 +109,18 @@ async fn six_process_graph_matches_offline_estimate_and_stops_on_collision() {
 async fn in_process_graph_matches_offline_estimate() {
     run_and_compare(true).await;
 }
+
+/// The simulator publishes at its scenario's period whatever the stages are told, so
+/// `up` takes the graph's rate from the scenario and refuses a --rate that disagrees
+/// before it starts anything.
+#[test]
+fn up_refuses_a_rate_the_simulator_does_not_run_at() {
+    let out = std::process::Command::new(bin("wrenchflow"))
+        .args(["up", "--sim", "free_motion", "--rate", "250", "--no-controller", "--port", "23470"])
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--rate 250 disagrees with scenario free_motion") && err.contains("1000 Hz"), "{err}");
+}

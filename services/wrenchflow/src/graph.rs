@@ -48,7 +48,8 @@ pub struct GraphSpec {
     pub estimators: Vec<EstimatorSpec>,
     /// Id of the active estimator (default: the first).
     pub active: String,
-    /// Nominal rate, Hz, for the filters of dynamics and estimators.
+    /// Nominal rate, Hz, for the filters of dynamics and estimators. It must be the
+    /// source's: the simulator publishes at its scenario's period whatever this says.
     pub rate: f64,
     /// Extra flags per stage.
     pub dynamics_extra: Vec<String>,

@@ -121,7 +121,7 @@ enum Command {
         /// Id of the active estimator [default: the first].
         #[arg(long)]
         active: Option<String>,
-        /// Nominal rate, Hz [default: 1000 for sim, the recording's for replay].
+        /// Nominal rate, Hz [default: the scenario's for sim (a different one is refused), the recording's for replay].
         #[arg(long)]
         rate: Option<f64>,
         /// Without the force controller.
@@ -333,14 +333,33 @@ async fn main() -> anyhow::Result<()> {
             };
             let robot = robot_args.load()?;
             let wire = robot_args.wire_name(&robot);
+            // The simulator publishes at its scenario's period, whatever the stages are told:
+            // its rate is the graph's, and a --rate that disagrees is refused (the stages'
+            // filters would be designed for the wrong rate).
+            let sim_rate = |s: &str| -> anyhow::Result<f64> {
+                let sc = wrenchflow_core::sim::Scenario::load(s).map_err(|e| anyhow::anyhow!("--sim {s}: {e}"))?;
+                let r = 1.0 / sc.period_s;
+                if let Some(given) = rate {
+                    if (given - r).abs() > 1e-6 * r {
+                        anyhow::bail!("--rate {given} disagrees with scenario {s}, which publishes every {} s ({r} Hz)", sc.period_s);
+                    }
+                }
+                Ok(r)
+            };
             let (source, default_rate) = match (sim, replay) {
-                (Some(s), None) => (wrenchflow::graph::SourceSpec::Sim { scenario: s, duration: None }, 1000.0),
+                (Some(s), None) => {
+                    let r = sim_rate(&s)?;
+                    (wrenchflow::graph::SourceSpec::Sim { scenario: s, duration: None }, r)
+                }
                 (None, Some(p)) => {
                     let src = wrenchflow::estimate::open_replay(&robot, &wire, &p)?;
                     let r = wrenchflow::estimate::nominal_rate(None, &src);
                     (wrenchflow::graph::SourceSpec::Replay { path: p, speed: 1.0, fast: false, looping }, r)
                 }
-                (None, None) => (wrenchflow::graph::SourceSpec::Sim { scenario: "free_motion".into(), duration: None }, 1000.0),
+                (None, None) => {
+                    let r = sim_rate("free_motion")?;
+                    (wrenchflow::graph::SourceSpec::Sim { scenario: "free_motion".into(), duration: None }, r)
+                }
                 (Some(_), Some(_)) => anyhow::bail!("--sim and --replay exclude each other"),
             };
             let mut ests = Vec::new();
