@@ -595,6 +595,20 @@ mod tests {
         assert!(mid > 0.01, "midpoint pairing should read a phantom here, got {mid}");
     }
 
+    /// Deterministic N(0, 1) samples: Irwin–Hall, the sum of 12 xorshift uniforms.
+    fn unit_normal(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            let mut s = -6.0;
+            for _ in 0..12 {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                s += (seed >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            s
+        }
+    }
+
     /// A unit mass at rest whose q̇ is the backward difference of an encoder with white
     /// noise (σ_q 1e-5 rad, 1 kHz, as the simulated recordings), no torque: leaving the
     /// start-up's fast mode must not freeze the fast stage's noise of that sample into the
@@ -604,18 +618,7 @@ mod tests {
     fn leaving_fast_mode_freezes_no_velocity_noise() {
         let params = EstimatorParams::for_rate(1000.0);
         let (mut exit_ss, mut steady_ss, mut fast_ss, mut n_exit, mut n_steady) = (0.0, 0.0, 0.0, 0, 0);
-        let mut seed = 0x9e3779b97f4a7c15u64;
-        let mut gauss = move || {
-            // Irwin–Hall: the sum of 12 uniforms, deterministic (xorshift).
-            let mut s = -6.0;
-            for _ in 0..12 {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                s += (seed >> 11) as f64 / (1u64 << 53) as f64;
-            }
-            s
-        };
+        let mut gauss = unit_normal(0x9e3779b97f4a7c15);
         for _run in 0..20 {
             let mut est = MomentumObserver::with_params(1, &params).unwrap();
             let exit = est.warmup_s;
@@ -663,17 +666,7 @@ mod tests {
         assert!(!r.active, "frozen after the window");
         assert!((r.a[0] - p0).abs() < 1e-9 && total_shift.abs() < 1e-9, "{} {total_shift}", r.a[0]);
 
-        let mut seed = 0x2545f4914f6cdd1du64;
-        let mut gauss = move || {
-            let mut s = -6.0;
-            for _ in 0..12 {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                s += (seed >> 11) as f64 / (1u64 << 53) as f64;
-            }
-            s
-        };
+        let mut gauss = unit_normal(0x2545f4914f6cdd1d);
         let (mut first_ss, mut fit_ss) = (0.0, 0.0);
         for _ in 0..200 {
             let mut q_prev = 1e-5 * gauss();
