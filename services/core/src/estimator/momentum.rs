@@ -112,10 +112,10 @@ const SIGMA_FLOOR: f64 = 1e-3;
 /// history of ė, so what is left is the fast stage's own noise at the exit.
 ///
 /// On uneven rows (the NTNU UR5 logs alternate 8 and 24 ms) ė is formed as the ratio of
-/// the low-passed impulse Δp − (τ − β)Δt to the low-passed Δt: a constant τ_ext stays
-/// exact, and a short row's Δp noise is not divided by its short Δt before it is
-/// averaged with the long rows' (filtering Δp/Δt directly doubled the fast stage's noise
-/// there and cost a false stop in `movement_no1`). At a constant rate it is the plain
+/// the low-passed impulse Δp − (τ − β)Δt to the low-passed Δt, a Δt-weighted mean: a
+/// constant τ_ext stays exact, and a short row's Δp noise is not divided by its short Δt
+/// before it is averaged with the long rows' (a choice from that argument, not measured
+/// against the plain low-pass of ė on those logs). At a constant rate it is the plain
 /// low-pass of ė.
 struct Stage {
     gain: Vec<f64>,
@@ -210,7 +210,8 @@ impl Stage {
 
     /// Re-seeds joint `i`'s residual at `v`; the filters keep their history of ė (setting
     /// it to the steady state at `v` too would freeze the fast stage's noise at the seed
-    /// instead: Panda free_motion 0.298 → 0.325 N, payload 0.128 → 0.154 N).
+    /// instead: Panda free_motion 0.298 → 0.325 N, payload 0.128 → 0.154 N, measured with
+    /// the quasi-static start of the time).
     fn seed(&mut self, i: usize, v: f64) {
         self.y[i] = v;
     }
