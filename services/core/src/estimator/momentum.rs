@@ -129,9 +129,6 @@ struct Stage {
     imp: Vec<f64>,
     imp_lp: Vec<f64>,
     lp: Option<(LowPass2, LowPass2)>,
-    /// Residual the filters' history starts at, primed on the first period (its Δt).
-    r0: Vec<f64>,
-    primed: bool,
     y: Vec<f64>,
 }
 
@@ -148,7 +145,7 @@ impl Stage {
         let z = vec![0.0; n];
         let period = 1.0 / sample_hz;
         let rate_k = gain.iter().map(|k| if k * period < 1.0 { -(-k * period).ln_1p() / period } else { *k }).collect();
-        Ok(Stage { gain, rate_k, alpha: z.clone(), alpha_dt: f64::NAN, p_prev: z.clone(), imp: z.clone(), imp_lp: z.clone(), lp, r0: z.clone(), primed: false, y: z })
+        Ok(Stage { gain, rate_k, alpha: z.clone(), alpha_dt: f64::NAN, p_prev: z.clone(), imp: z.clone(), imp_lp: z.clone(), lp, y: z })
     }
 
     /// Low-frequency lag of the slowest joint, s.
@@ -157,13 +154,16 @@ impl Stage {
         1.0 / k_min + self.lp.as_ref().map_or(0.0, |f| f.0.lag())
     }
 
-    /// Starts at residual `r0` (per joint) with momentum `p`, as if it had been steady
-    /// there (the filters' history of ė at `r0`).
-    fn start(&mut self, p: &[f64], r0: &[f64]) {
+    /// Starts from no contact (r = 0, the filters' history of ė at 0) with momentum `p`.
+    fn start(&mut self, p: &[f64]) {
         self.p_prev.copy_from_slice(p);
-        self.r0.copy_from_slice(r0);
-        self.primed = false;
-        self.y.copy_from_slice(r0);
+        self.y.fill(0.0);
+        if let Some((f, fdt)) = &mut self.lp {
+            self.imp_lp.fill(0.0);
+            f.reset_to(&self.imp_lp);
+            // Primed by the first period's Δt (its steady state).
+            fdt.clear();
+        }
     }
 
     /// One step: momentum `p` now, `u` = τ − β of the period just ended, `dt` s (a
@@ -179,13 +179,6 @@ impl Stage {
         self.p_prev.copy_from_slice(p);
         let span = match &mut self.lp {
             Some((f, fdt)) => {
-                if !self.primed {
-                    for (x, r) in self.imp_lp.iter_mut().zip(&self.r0) {
-                        *x = r * dt;
-                    }
-                    f.reset_to(&self.imp_lp);
-                    fdt.reset_to(&[dt]);
-                }
                 f.step(&self.imp, &mut self.imp_lp);
                 let mut span = [dt];
                 fdt.step(&[dt], &mut span);
@@ -196,8 +189,9 @@ impl Stage {
                 dt
             }
         };
-        self.primed = true;
-        if dt != self.alpha_dt {
+        // Re-formed only when Δt really changes: a live stream's periods differ in their
+        // last bits at every step, which would cost an exp per joint per step.
+        if !((dt - self.alpha_dt).abs() <= 1e-9 * dt) {
             for (a, k) in self.alpha.iter_mut().zip(&self.rate_k) {
                 *a = -(-k * dt).exp_m1();
             }
@@ -303,7 +297,6 @@ pub struct MomentumObserver {
     /// τ − β of the previous sample.
     u_prev: Vec<f64>,
     u: Vec<f64>,
-    zeros: Vec<f64>,
     prev_t: Option<f64>,
     t0: f64,
     /// Fast mode until this time.
@@ -370,7 +363,6 @@ impl MomentumObserver {
             start_ref: StartReference::new(n, start_window),
             u_prev: vec![0.0; n],
             u: vec![0.0; n],
-            zeros: vec![0.0; n],
             prev_t: None,
             t0: 0.0,
             fast_until: f64::NEG_INFINITY,
@@ -421,11 +413,10 @@ impl Estimator for MomentumObserver {
                 // Start from no contact, r(0) = 0 (module docs, "Start-up").
                 self.t0 = x.t;
                 self.u_prev.copy_from_slice(&self.u);
-                self.zeros.fill(0.0);
-                self.out_stage.start(x.momentum, &self.zeros);
+                self.out_stage.start(x.momentum);
                 self.start_ref.start(x.momentum);
                 if let Some(f) = &mut self.fast {
-                    f.start(x.momentum, &self.zeros);
+                    f.start(x.momentum);
                 }
                 self.fast_until = x.t + self.warmup_s;
                 None
