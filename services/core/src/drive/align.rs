@@ -23,11 +23,13 @@
 //! every estimate describes the arm `lag` seconds before its row's time.
 
 /// `x` (`n` values per row, row-major, rows at times `t`) delayed by `lag` seconds. Rows
-/// earlier than `t[0] + lag` hold the first row. `lag <= 0` returns `x` unchanged.
+/// earlier than `t[0] + lag` hold the first row. `lag <= 0`, or an empty `x` (a column
+/// the recording does not have, e.g. no commanded positions), returns `x` unchanged.
 pub fn delay(t: &[f64], x: &[f64], n: usize, lag: f64) -> Vec<f64> {
-    if !(lag > 0.0) || n == 0 || x.len() != t.len() * n {
+    if !(lag > 0.0) || n == 0 || x.is_empty() {
         return x.to_vec();
     }
+    assert_eq!(x.len(), t.len() * n, "delay: {} values for {} rows of {n}", x.len(), t.len());
     let mut out = Vec::with_capacity(x.len());
     // m: the last row at or before the target time (it only moves forward).
     let mut m = 0usize;

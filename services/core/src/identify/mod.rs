@@ -586,9 +586,18 @@ pub fn identify_recordings(robot: &Robot, recs: &[Recording], opts: &IdentifyOpt
             return Err(format!("{}: {} joints, robot `{}` has {}", rec.name, rec.n, robot.source, robot.n()));
         }
         rec.check()?;
-        let mut rec = rec.clone();
-        rec.align_torque(opts.lag(robot));
-        prepare(&rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
+        // Aligned on a copy only when there is a lag to align by.
+        let lag = opts.lag(robot);
+        let aligned;
+        let rec = if lag > 0.0 {
+            let mut r = rec.clone();
+            r.align_torque(lag);
+            aligned = r;
+            &aligned
+        } else {
+            rec
+        };
+        prepare(rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
     }
     let names: Vec<String> = recs.iter().map(|r| r.name.clone()).collect();
     identify_prepared(robot, &prep, &names, opts)
