@@ -10,14 +10,18 @@
 //! newton is error. Two discrete choices and one delay, on thousands of samples: the
 //! in-sample choice does not overfit the way a free parameter of the fit would.
 //!
-//! One bias to know: a lag between two rows is a linear interpolation, which also averages
-//! two rows of q̇. A noisy backward-difference q̇ is quieter for it, so fractional lags
-//! score a little better than whole periods for that reason alone. On the shared simulated
-//! UR5 free motion (1 kHz) the sweep picks 0.5 ms: |F| 0.211 N against 0.255 N at 0. Part
-//! of that is real (a simulator that reports the torque it holds over the next period is
-//! half a period off, see the tests), part is the averaging: 1.0 ms scores 0.266 N and
-//! 1.25 ms 0.234 N, a zig-zag no timing explains. The NTNU UR5's q̇ is the controller's
-//! smooth estimate, and its scores are a single smooth valley.
+//! Two biases to know. A lag between two rows is a linear interpolation, which also
+//! averages two rows of q̇: a noisy backward-difference q̇ is quieter for it, so
+//! fractional lags score a little better than whole periods for that reason alone (shared
+//! simulated UR5 free motion, 1 kHz, backward difference: 0.5 ms 0.226 N, 1.0 ms 0.233 N,
+//! 1.25 ms 0.229 N, against 0.238 N at 0, a zig-zag no timing explains). And `at_sample`
+//! also turns off the momentum observer's start reference (`estimator::momentum`), which
+//! on that same file costs 0.036 N: there the sweep picks `at_sample` and 0.5 ms (0.196 N)
+//! for a simulator whose q̇ is a backward difference, so on a file where the reference fit
+//! loses, the timing choice is not clean. (`wrenchflow identify --urdf ur5_robot.urdf
+//! --tool-frame tool0 --input sim-ur5/free_motion.csv --no-payload --choose-timing`.)
+//! The NTNU UR5's q̇ is the controller's smooth estimate, and its scores are a single
+//! smooth valley.
 
 use std::path::PathBuf;
 
