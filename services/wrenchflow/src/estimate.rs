@@ -98,23 +98,17 @@ pub fn mapper_flags(prior: Option<&WrenchPrior>) -> Vec<String> {
     vec!["--wrench-prior".into(), format!("{},{}", p.force_sigma, p.moment_sigma), "--tau-sigma".into(), sig.join(",")]
 }
 
-/// The command line's defaults (so code that builds the flags gets what a user would).
+/// The command line's defaults (so code that builds the flags gets what a user would),
+/// taken from the clap attributes themselves so the two cannot drift apart.
 impl Default for PipelineArgs {
     fn default() -> Self {
-        PipelineArgs {
-            estimator: "momentum".into(),
-            gain: Vec::new(),
-            cutoff: None,
-            rate: None,
-            qd_cutoff: None,
-            qdd_cutoff: None,
-            model: None,
-            calibration: None,
-            dynamics: None,
-            gbt_model: None,
-            stiction_band: None,
-            wrench_prior: None,
+        #[derive(clap::Parser)]
+        struct Flags {
+            #[command(flatten)]
+            pipeline: PipelineArgs,
         }
+        // No flag of PipelineArgs is required, so an empty command line always parses.
+        <Flags as clap::Parser>::parse_from(["wrenchflow"]).pipeline
     }
 }
 
@@ -242,4 +236,15 @@ pub fn estimate_with(
 
 pub fn write(path: &PathBuf, outcome: &EstimateOutcome) -> anyhow::Result<()> {
     write_estimate_csv(path, &outcome.rows, outcome.n).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    /// `PipelineArgs::default()` is what an empty command line gives: `estimate`'s defaults.
+    #[test]
+    fn pipeline_defaults_are_the_command_lines() {
+        let d = super::PipelineArgs::default();
+        assert_eq!(d.estimator, "momentum");
+        assert!(d.gain.is_empty() && d.rate.is_none() && d.stiction_band.is_none() && d.wrench_prior.is_none());
+    }
 }
