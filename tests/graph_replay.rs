@@ -2,14 +2,18 @@
 //! Panda with collision pulses): `wrenchflow run` and `wrenchflow estimate` agree sample
 //! for sample, nothing is lost or duplicated, and the scripted collisions stop the arm.
 //! The same with the stages as tasks of one process (`--in-process`). Every estimator of
-//! the registry that needs no model or calibration file runs in the same graph, side by
-//! side (momentum active, the others shadows), and each matches its own `estimate`.
+//! the registry runs in the same graph, side by side (momentum active, the others
+//! shadows), and each matches its own `estimate`; those that load a file (the Kalman
+//! filters' calibration, the SVR's model) get one made by `wrenchflow calibrate` and
+//! `wrenchflow train svr`, as a user would.
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use prost::Message;
 use wrenchflow_bus::RobotArgs;
 use wrenchflow_core::msg::StopCommand;
+use wrenchflow::estimate::PipelineArgs;
 use wrenchflow_integration::*;
 
 fn robot_args() -> RobotArgs {
@@ -21,17 +25,75 @@ fn robot_args() -> RobotArgs {
     }
 }
 
-/// The registry's estimators that build without a model or calibration file, the
-/// active one (momentum) first.
-fn file_free_algorithms(n: usize) -> Vec<String> {
+/// Every estimator of the registry, the active one (momentum) first; those that load a
+/// file get one made in `dir` by the CLI from the fixture.
+fn estimator_args(n: usize, dir: &Path) -> Vec<PipelineArgs> {
     let p = wrenchflow_core::estimator::EstimatorParams::for_rate(1000.0);
-    let mut v: Vec<String> = wrenchflow_core::estimator::ALGORITHMS
-        .iter()
-        .filter(|a| wrenchflow_core::estimator::build(a, n, &p).is_ok())
-        .map(|a| a.to_string())
-        .collect();
-    v.sort_by_key(|a| a != "momentum");
-    v
+    let mut names: Vec<&str> = wrenchflow_core::estimator::ALGORITHMS.to_vec();
+    names.sort_by_key(|a| *a != "momentum");
+    let mut out = Vec::new();
+    for name in names {
+        let mut a = PipelineArgs { estimator: name.to_string(), ..Default::default() };
+        if wrenchflow_core::estimator::build(name, n, &p).is_err() {
+            match name {
+                "ckf" | "akf" => a.calibration = Some(kalman_calibration(dir)),
+                "svr" => a.model = Some(svr_model(dir)),
+                other => panic!("estimator {other} needs a file this test does not know how to make"),
+            }
+        }
+        out.push(a);
+    }
+    out
+}
+
+/// The fixture's rows before its first pulse (no contact), as a recording of its own.
+fn free_motion_part(dir: &Path) -> PathBuf {
+    let path = dir.join("free_motion_part.csv");
+    if !path.exists() {
+        let text = std::fs::read_to_string(fixture("collision_pulse.csv")).unwrap();
+        let mut lines = text.lines();
+        let header = lines.next().unwrap();
+        let contact = header.split(',').position(|c| c == "contact").expect("contact column");
+        let mut part = vec![header];
+        part.extend(lines.take_while(|l| l.split(',').nth(contact) == Some("0")));
+        assert!(part.len() > 1000, "only {} free rows before the first pulse", part.len() - 1);
+        std::fs::write(&path, part.join("\n") + "\n").unwrap();
+    }
+    path
+}
+
+fn cli(args: &[&str]) {
+    let out = std::process::Command::new(bin("wrenchflow")).args(args).output().unwrap();
+    assert!(out.status.success(), "wrenchflow {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn robot_flags() -> Vec<String> {
+    vec!["--urdf".into(), fixture("panda_arm_hand.urdf").display().to_string(), "--tool-frame".into(), "panda_hand_tcp".into()]
+}
+
+/// `wrenchflow calibrate` on the fixture's free motion (paper 001's calibration routine).
+fn kalman_calibration(dir: &Path) -> PathBuf {
+    let path = dir.join("kalman.toml");
+    if !path.exists() {
+        let input = free_motion_part(dir);
+        let mut args = robot_flags();
+        args.extend(["--input".into(), input.display().to_string(), "-o".into(), path.display().to_string()]);
+        cli(&["calibrate"].into_iter().chain(args.iter().map(String::as_str)).collect::<Vec<_>>());
+    }
+    path
+}
+
+/// `wrenchflow train svr` on the fixture, kept small (a model to run, not to score).
+fn svr_model(dir: &Path) -> PathBuf {
+    let path = dir.join("svr.json");
+    let mut args = robot_flags();
+    args.extend(["--input".into(), fixture("collision_pulse.csv").display().to_string(), "-o".into(), path.display().to_string()]);
+    for (flag, v) in [("--samples", "150"), ("--validation-samples", "300"), ("--particles", "4"), ("--iterations", "1")] {
+        args.extend([flag.into(), v.into()]);
+    }
+    args.push("--quiet".into());
+    cli(&["train", "svr"].into_iter().chain(args.iter().map(String::as_str)).collect::<Vec<_>>());
+    path
 }
 
 async fn run_and_compare(in_process: bool) {
@@ -40,11 +102,12 @@ async fn run_and_compare(in_process: bool) {
     let input = fixture("collision_pulse.csv");
     let ra = robot_args();
     let robot = ra.load().unwrap();
-    let names = file_free_algorithms(robot.model.nv);
+    let dir = std::env::temp_dir().join(format!("wf-graph-{}-{in_process}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let all_args = estimator_args(robot.model.nv, &dir);
+    let names: Vec<String> = all_args.iter().map(|a| a.estimator.clone()).collect();
     assert_eq!(names[0], "momentum");
-    assert!(names.iter().any(|a| a == "direct"), "{names:?}");
-    let all_args: Vec<wrenchflow::estimate::PipelineArgs> =
-        names.iter().map(|a| wrenchflow::estimate::PipelineArgs { estimator: a.clone(), ..Default::default() }).collect();
+    assert_eq!(names.len(), wrenchflow_core::estimator::ALGORITHMS.len(), "{names:?}");
     let offline: Vec<_> = all_args.iter().map(|a| wrenchflow::estimate::estimate(&robot, "panda", a, &input).unwrap()).collect();
     for (o, a) in offline.iter().zip(&names) {
         assert_eq!(o.rows.len(), 10_000, "{a}");
@@ -98,6 +161,7 @@ async fn run_and_compare(in_process: bool) {
         }
     }
     assert!(stop_orders > 0, "the safety monitor ordered a protective stop");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
