@@ -97,17 +97,30 @@ fn svr_model(dir: &Path) -> PathBuf {
 }
 
 async fn run_and_compare(in_process: bool) {
+    let robot = robot_args().load().unwrap();
+    let dir = std::env::temp_dir().join(format!("wf-graph-{}-{in_process}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let all_args = estimator_args(robot.model.nv, &dir);
+    let names: Vec<&str> = all_args.iter().map(|a| a.estimator.as_str()).collect();
+    assert_eq!(names[0], "momentum");
+    assert_eq!(names.len(), wrenchflow_core::estimator::ALGORITHMS.len(), "{names:?}");
+    let (offline, stop_orders) = graph_matches_estimate(in_process, &all_args).await;
+    // The scripted pulses are collisions: flagged offline, and the live graph stopped.
+    assert!(offline[0].rows.iter().any(|r| r.collision), "the default rule flags the pulses");
+    assert!(stop_orders > 0, "the safety monitor ordered a protective stop");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Runs `all_args` side by side in one graph against the fixture and checks each
+/// estimator against its own `estimate`: every sample, in order, the same numbers.
+/// Returns the offline outcomes and the protective stops the graph ordered.
+async fn graph_matches_estimate(in_process: bool, all_args: &[PipelineArgs]) -> (Vec<wrenchflow::estimate::EstimateOutcome>, usize) {
     // Build the stage binaries first (a test crate cannot depend on other packages' bins).
     let _ = bin("drive-bridge");
     let input = fixture("collision_pulse.csv");
     let ra = robot_args();
     let robot = ra.load().unwrap();
-    let dir = std::env::temp_dir().join(format!("wf-graph-{}-{in_process}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let all_args = estimator_args(robot.model.nv, &dir);
-    let names: Vec<String> = all_args.iter().map(|a| a.estimator.clone()).collect();
-    assert_eq!(names[0], "momentum");
-    assert_eq!(names.len(), wrenchflow_core::estimator::ALGORITHMS.len(), "{names:?}");
+    let names: Vec<&str> = all_args.iter().map(|a| a.estimator.as_str()).collect();
     let offline: Vec<_> = all_args.iter().map(|a| wrenchflow::estimate::estimate(&robot, "panda", a, &input).unwrap()).collect();
     for (o, a) in offline.iter().zip(&names) {
         assert_eq!(o.rows.len(), 10_000, "{a}");
@@ -131,7 +144,7 @@ async fn run_and_compare(in_process: bool) {
         timeout: Duration::from_secs(300),
         in_process,
     };
-    let online = wrenchflow::run::run_many(&ra, &robot, &all_args, &input, &opts).await.unwrap();
+    let online = wrenchflow::run::run_many(&ra, &robot, all_args, &input, &opts).await.unwrap();
     assert_eq!(online.len(), names.len());
 
     for ((online, offline), name) in online.iter().zip(&offline).zip(&names) {
@@ -151,8 +164,6 @@ async fn run_and_compare(in_process: bool) {
         }
         assert!(worst <= 1e-12, "{name}: run and estimate differ by {worst}");
     }
-    // The scripted pulses are collisions: flagged offline, and the live graph stopped.
-    assert!(offline[0].rows.iter().any(|r| r.collision), "the default rule flags the pulses");
     let mut stop_orders = 0;
     while let Ok(Some(s)) = stops.try_recv() {
         let c = StopCommand::decode(&*s.payload().to_bytes()).unwrap();
@@ -160,8 +171,7 @@ async fn run_and_compare(in_process: bool) {
             stop_orders += 1;
         }
     }
-    assert!(stop_orders > 0, "the safety monitor ordered a protective stop");
-    let _ = std::fs::remove_dir_all(&dir);
+    (offline, stop_orders)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -172,6 +182,36 @@ async fn six_process_graph_matches_offline_estimate_and_stops_on_collision() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn in_process_graph_matches_offline_estimate() {
     run_and_compare(true).await;
+}
+
+/// Paper 003's learned dynamics in the dynamics service: `--model gbt` and `--model
+/// rnea+gbt` with trees from `wrenchflow train gbt` (a few shallow trees on the fixture's
+/// free motion: a model to run, not to score), each graph against `estimate --dynamics`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn learned_dynamics_graph_matches_offline_estimate() {
+    let dir = std::env::temp_dir().join(format!("wf-graph-{}-gbt", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let input = free_motion_part(&dir);
+    for dynamics in ["gbt", "rnea+gbt"] {
+        let model = dir.join(format!("{dynamics}.json"));
+        let mut args = robot_flags();
+        args.extend(["--input".into(), input.display().to_string(), "-o".into(), model.display().to_string()]);
+        args.extend(["--trees".into(), "20".into(), "--depth".into(), "4".into()]);
+        if dynamics == "rnea+gbt" {
+            args.push("--residual".into());
+        }
+        cli(&["train", "gbt"].into_iter().chain(args.iter().map(String::as_str)).collect::<Vec<_>>());
+        let all_args: Vec<PipelineArgs> = ["momentum", "direct"]
+            .into_iter()
+            .map(|e| PipelineArgs { estimator: e.into(), dynamics: Some(dynamics.into()), gbt_model: Some(model.clone()), ..Default::default() })
+            .collect();
+        let (offline, _) = graph_matches_estimate(false, &all_args).await;
+        // The trees are in the loop: their τ differs from the rigid body's.
+        let rnea = wrenchflow::estimate::estimate(&robot_args().load().unwrap(), "panda", &PipelineArgs { estimator: "direct".into(), ..Default::default() }, &fixture("collision_pulse.csv")).unwrap();
+        let differs = offline[1].rows.iter().zip(&rnea.rows).any(|(a, b)| a.tau_ext.iter().zip(&b.tau_ext).any(|(x, y)| (x - y).abs() > 1e-3));
+        assert!(differs, "{dynamics}: direct's τ_ext is the rigid body's");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The simulator publishes at its scenario's period whatever the stages are told, so
