@@ -199,6 +199,29 @@ fn params_round_trip_and_apply_checks_joint_count() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Params carry the drive timing they were identified under, and an absent field means
+/// the default for both the lag and the velocity timing, whatever the robot file says.
+#[test]
+fn params_set_the_drive_timing_they_were_identified_under() {
+    use wrenchflow_core::model::VelocityTiming;
+    let mut robot = Robot::load("ur5").unwrap();
+    robot.config.velocity_timing = VelocityTiming::AtSample;
+    robot.config.torque_lag_s = 0.004;
+    // Written by identify for this robot: both carried explicitly, both applied back.
+    let p = Params::from_robot(&robot);
+    assert_eq!((p.torque_lag_s, p.velocity_timing), (Some(0.004), Some(VelocityTiming::AtSample)));
+    let mut r = Robot::load("ur5").unwrap();
+    identify::apply(&mut r, &p).unwrap();
+    assert_eq!((r.config.torque_lag_s, r.config.velocity_timing), (0.004, VelocityTiming::AtSample));
+    // Identified under the defaults (neither written): applied onto a robot that says
+    // otherwise, the defaults.
+    let plain = Params { torque_lag_s: None, velocity_timing: None, ..p };
+    let mut r = robot.clone();
+    identify::apply(&mut r, &plain).unwrap();
+    assert_eq!((r.config.torque_lag_s, r.config.velocity_timing), (0.0, VelocityTiming::default()));
+    assert_ne!(VelocityTiming::default(), VelocityTiming::AtSample);
+}
+
 #[test]
 fn bad_inputs_are_errors_naming_the_file_and_line() {
     let robot = Robot::load("ur5").unwrap();

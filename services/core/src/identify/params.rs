@@ -95,7 +95,9 @@ pub struct Params {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub torque_lag_s: Option<f64>,
     /// What the recordings' q̇ is (`identify --velocity-timing`): into the robot's
-    /// `velocity_timing`. Absent: the robot's own.
+    /// `velocity_timing`. Absent: the default (a backward difference), as for the lag —
+    /// the params were identified under that timing, whatever the robot file says
+    /// (identify writes any other timing it used).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity_timing: Option<crate::model::VelocityTiming>,
     pub joints: Vec<JointIdent>,
@@ -234,10 +236,9 @@ pub fn apply(robot: &mut Robot, params: &Params) -> Result<(), String> {
     if params.payload.is_some() {
         r.config.payload = params.payload;
     }
+    // The drive timing the parameters were identified under; absent is the default.
     r.config.torque_lag_s = params.torque_lag_s.unwrap_or(0.0);
-    if let Some(v) = params.velocity_timing {
-        r.config.velocity_timing = v;
-    }
+    r.config.velocity_timing = params.velocity_timing.unwrap_or_default();
     if params.bodies.is_empty() {
         r.rebuild_model().map_err(|e| e.to_string())?;
     } else {
