@@ -118,10 +118,15 @@ fn recovers_a_constant_wrench_and_follows_its_step_while_moving() {
         let moments = rms(&rows, STEP_AT + 0.3, 3.5, 3..6);
         let t90 = settle_90(&rows);
         eprintln!("{algo}: |F| error RMS free {free:.3} N, loaded {loaded:.3} N, moments {moments:.3} N·m, 90 % after {:.1} ms", t90 * 1e3);
-        assert!(free < 1.0, "{algo} free motion {free} N");
-        assert!(loaded < 1.0, "{algo} under the constant wrench {loaded} N");
+        // This sim's q̇ is a backward difference, so the filters measure the momentum's
+        // integral (kalman.rs, "Measurement noise"): 0.043 / 0.063 N free, 0.042 / 0.068 N
+        // loaded; the momentum itself as the paper does gave 0.067 / 0.073 and 0.067 / 0.079.
+        assert!(free < 0.065, "{algo} free motion {free} N");
+        assert!(loaded < 0.07, "{algo} under the constant wrench {loaded} N");
         assert!(moments < 0.3, "{algo} moments {moments} N·m");
-        assert!(t90 < 0.06, "{algo} follows the step within 60 ms, took {t90} s");
+        // 90 % of the step at 40 ms, within 10 % for good at 57–61 ms (the paper form's
+        // measurement: 33–34 ms): a cross-axis transient while the arm moves.
+        assert!(t90 < 0.08, "{algo} follows the step within 80 ms, took {t90} s");
     }
 }
 
@@ -238,7 +243,7 @@ fn bad_samples_are_rejected_by_name_and_the_filter_goes_on() {
 #[test]
 fn a_step_does_not_allocate() {
     let n = 6;
-    let mut f = KalmanFilter::new(KalmanVariant::Adaptive, n, RATE, None).unwrap();
+    let mut f = KalmanFilter::new(KalmanVariant::Adaptive, n, RATE, None, true).unwrap();
     let mut out = EstimatorOutput::new(n);
     let mass: Vec<f64> = (0..n * n).map(|k| if k % (n + 1) == 0 { 1.0 + k as f64 * 0.01 } else { 0.01 }).collect();
     let jac: Vec<f64> = (0..6 * n).map(|k| ((k * 7 % 11) as f64 - 5.0) * 0.1).collect();

@@ -31,10 +31,25 @@
 //!
 //! R_k = M σ²_q̇ M at the current M. Our choice: R is the per-sample variance measured by
 //! the calibration and is used as is (the paper's eq. 9 divides a spectral density by
-//! t_s; the calibration here measures the per-sample variance directly). The reported q̇
-//! of a differentiated encoder is *blue* noise, not white as the filter assumes: the
-//! filter's gain is then not optimal, but its wrench noise stays ≈ M ω² σ_q (ω its
-//! bandwidth) — flat, not growing, above the bandwidth.
+//! t_s; the calibration here measures the per-sample variance directly).
+//!
+//! The paper's y = p + z assumes white z. When the drive's q̇ is a backward difference
+//! of the encoder (`VelocityTiming::BackwardDifference`, the simulators' and most drives'),
+//! z = M (δq_k − δq_{k−1})/Δt is *blue*: a filter that takes it for white weights the
+//! low frequencies, where z has almost no power, as noisy as the high ones, and its wrench
+//! noise stays flat (≈ M ω² σ_q) up to Nyquist. There (our choice, beyond the paper) the
+//! filter measures the momentum's integral instead, Y_k = Σ Δt_i p̃_i = Σ M_i (q_i − q_{i−1}),
+//! whose noise telescopes to M δq_k: white, R_Y = M σ²_q M with σ²_q = σ²_q̇ Δt²/2. The
+//! state gains s (n entries after [p; f]) with s_k = s_{k−1} + Δt p_k, which is exactly
+//! what Y sums; the paper's model for p and f is unchanged. Seen along one wrench axis
+//! the filter is then a third-order chain (s, p, f) instead of a second-order one, so the
+//! bandwidth rule becomes q_f = ω⁶ r_Y (× [`RESPONSE_MATCH`], so that a wrench step is
+//! followed as fast as by the paper form at the same bandwidth). Public simulated
+//! recordings (`scripts/kalman_accuracy.sh`, |F| RMSE N, paper form → integrated, ckf):
+//! Panda free motion 0.265 → 0.222, payload 0.102 → 0.043, constant wrench 0.798 →
+//! 0.861 (the first 50 ms after the step a little slower, 2–3× quieter from 100 ms on),
+//! UR5 free motion 0.379 → 0.292. A drive that reports q̇ at the sample (the UR's)
+//! keeps the paper's measurement: its noise does not telescope.
 //!
 //! # CKF and AKF (§2.3–2.4)
 //!
@@ -60,6 +75,8 @@
 //! rest under a load, as the momentum observer's start), P₀ = diag(R₀, σ²_f/ω): the
 //! wrench covariance its random walk builds over one time constant 1/ω of the filter
 //! (the paper's P₀ = I is for unit-free states; this is its analogue in the states' units).
+//! Integrated: s₀ = Y₀ = 0 with the reference's own noise R_Y as its variance, shared with
+//! p̃₀'s (cov R_Y/Δt, R₀ = 2 R_Y/Δt²).
 //!
 //! # Defaults without a calibration (documented, derived from the rate)
 //!
@@ -69,7 +86,7 @@
 //! (`kalman_calibration::default_bandwidth_hz`) set on the first sample's pose by the
 //! same rule `wrenchflow calibrate` uses.
 //!
-//! Allocation-free per step (all matrices preallocated for n + 6).
+//! Allocation-free per step (all matrices preallocated for n + 6, or 2n + 6 integrated).
 
 use nalgebra::DMatrix;
 
@@ -85,6 +102,11 @@ pub enum KalmanVariant {
     /// Adaptive: MSMA-filtered torque, σ²_Dyn following the period.
     Adaptive,
 }
+
+/// Integrated measurement: σ²_f is this many times the third-order rule's ω⁶ r_Y, so that
+/// the filter follows a wrench step as fast as the paper form does at the same bandwidth
+/// (a noise-free step on the arm at rest, test `the_integrated_filter_responds_as_fast_as_the_paper_form`).
+const RESPONSE_MATCH: f64 = 7.0;
 
 /// Encoder noise the default σ_q̇ assumes, rad.
 const DEFAULT_Q_STD: f64 = 1e-5;
@@ -136,6 +158,13 @@ pub struct KalmanFilter {
     prev_t: Option<f64>,
     steps: u64,
     warmed: bool,
+    /// Measure the momentum's integral Y = Σ Δt p̃ instead of p̃ (module docs,
+    /// "Measurement noise"); its states s sit after [p; f].
+    integrate: bool,
+    y_int: Vec<f64>,
+    /// Integrated: the factor on σ²_f that gives the paper form's response time
+    /// ([`RESPONSE_MATCH`]).
+    response_match: f64,
 }
 
 impl KalmanFilter {
@@ -146,10 +175,12 @@ impl KalmanFilter {
             Some(path) => Some(KalmanCalibration::load(path)?),
             None => None,
         };
-        Self::new(variant, n, p.sample_hz, cal)
+        // Only a backward difference's noise telescopes in the integral.
+        let integrate = p.velocity_timing == crate::model::VelocityTiming::BackwardDifference;
+        Self::new(variant, n, p.sample_hz, cal, integrate)
     }
 
-    pub fn new(variant: KalmanVariant, n: usize, sample_hz: f64, cal: Option<KalmanCalibration>) -> Result<Self, String> {
+    pub fn new(variant: KalmanVariant, n: usize, sample_hz: f64, cal: Option<KalmanCalibration>, integrate: bool) -> Result<Self, String> {
         if n == 0 {
             return Err("Kalman filter needs at least one joint".into());
         }
@@ -176,7 +207,9 @@ impl KalmanFilter {
                     KalmanVariant::Classical => None,
                 };
                 let hma = c.akf.hma_var.clone();
-                let bw = c.bandwidth_hz;
+                // The integrated filter derives its σ²_f from the bandwidth (a file without
+                // one: the default's).
+                let bw = if c.bandwidth_hz > 0.0 && c.bandwidth_hz.is_finite() { c.bandwidth_hz } else { default_bandwidth_hz(sample_hz) };
                 (DynNoise::Calibrated(Box::new(c)), dyn_var, hma, qd_var, Some(qf), bw, msma)
             }
             None => {
@@ -191,7 +224,7 @@ impl KalmanFilter {
                 (DynNoise::White(dyn_var.clone()), dyn_var, hma, vec![qd_std * qd_std; n], None, default_bandwidth_hz(sample_hz), msma)
             }
         };
-        let nn = n + 6;
+        let nn = n + 6 + if integrate { n } else { 0 };
         Ok(KalmanFilter {
             n,
             variant,
@@ -223,7 +256,15 @@ impl KalmanFilter {
             prev_t: None,
             steps: 0,
             warmed: false,
+            integrate,
+            y_int: vec![0.0; n],
+            response_match: RESPONSE_MATCH,
         })
+    }
+
+    /// Offset of the measured states in x: p, or s when integrating.
+    fn meas_offset(&self) -> usize {
+        if self.integrate { self.n + 6 } else { 0 }
     }
 
     pub fn variant(&self) -> KalmanVariant {
@@ -233,7 +274,7 @@ impl KalmanFilter {
     pub fn msma(&self) -> Option<&Msma> {
         self.msma.as_ref()
     }
-    /// Current state [p; f].
+    /// Current state [p; f] (then s when integrating).
     pub fn state(&self) -> &[f64] {
         &self.x
     }
@@ -278,17 +319,22 @@ impl KalmanFilter {
                 ra += row[j] * row[j] * rjj * dt;
                 qa += row[j] * row[j] * self.dyn_var_raw[j] * dt;
             }
+            // Integrated: the momentum noise is a difference, its density at ω is
+            // ω² Δt²/2 of the white one's (σ_q² = σ_q̇² Δt²/2).
+            let ra = if self.integrate { ra * w * w * dt * dt / 2.0 * self.response_match } else { ra };
             *q = (w.powi(4) * ra + w * w * qa) / (norm2 * norm2);
         }
         qf
     }
 
-    /// R = M diag(σ²_q̇) M into the n×n block of `s`.
+    /// R = M diag(σ²_q̇) M into the n×n block of `s` (integrated: M diag(σ²_q) M, with
+    /// σ_q² = σ_q̇² Δt²/2 of a backward difference at the nominal period).
     fn measurement_noise_into_s(&mut self, mass: &[f64]) {
         let n = self.n;
+        let scale = if self.integrate { 0.5 / (self.sample_hz * self.sample_hz) } else { 1.0 };
         for r in 0..n {
             for c in r..n {
-                let v: f64 = (0..n).map(|k| mass[r * n + k] * self.qd_var[k] * mass[k * n + c]).sum();
+                let v: f64 = (0..n).map(|k| mass[r * n + k] * self.qd_var[k] * mass[k * n + c]).sum::<f64>() * scale;
                 self.s[(r, c)] = v;
                 self.s[(c, r)] = v;
             }
@@ -297,7 +343,9 @@ impl KalmanFilter {
 
     fn start(&mut self, x: &EstimatorInput<'_>) {
         let n = self.n;
-        if self.qf.is_none() {
+        // Integrated: the calibration's σ²_f is for the white measurement; the same
+        // bandwidth needs the integrated rule's.
+        if self.qf.is_none() || self.integrate {
             self.qf = Some(self.default_qf(x.mass, x.jacobian));
         }
         for i in 0..n {
@@ -305,12 +353,30 @@ impl KalmanFilter {
         }
         let f0 = crate::mapping::wrench_from_tau(x.jacobian, &self.nu, &crate::mapping::DampingConfig::default()).wrench;
         self.x[..n].copy_from_slice(x.momentum);
-        self.x[n..].copy_from_slice(&f0);
-        self.measurement_noise_into_s(x.mass);
+        self.x[n..n + 6].copy_from_slice(&f0);
         self.p.fill(0.0);
-        for r in 0..n {
-            for c in 0..n {
-                self.p[(r, c)] = self.s[(r, c)];
+        if self.integrate {
+            // s and Y start at 0; the reference's own noise M δq₀ is s's uncertainty, and
+            // p̃₀ = p₀ + M (δq₀ − δq₋₁)/Δt shares it: cov = R_Y / Δt, R_p = 2 R_Y / Δt².
+            self.x[n + 6..].fill(0.0);
+            self.y_int.fill(0.0);
+            self.measurement_noise_into_s(x.mass);
+            let dt = 1.0 / self.sample_hz;
+            for r in 0..n {
+                for c in 0..n {
+                    let ry = self.s[(r, c)];
+                    self.p[(r, c)] = 2.0 * ry / (dt * dt);
+                    self.p[(n + 6 + r, n + 6 + c)] = ry;
+                    self.p[(r, n + 6 + c)] = ry / dt;
+                    self.p[(n + 6 + c, r)] = ry / dt;
+                }
+            }
+        } else {
+            self.measurement_noise_into_s(x.mass);
+            for r in 0..n {
+                for c in 0..n {
+                    self.p[(r, c)] = self.s[(r, c)];
+                }
             }
         }
         // P₀,ff = σ²_f / ω: what the random walk builds up over one time constant of the
@@ -366,9 +432,32 @@ impl KalmanFilter {
         for a in 0..6 {
             self.xp[n + a] = self.x[n + a];
         }
+        if self.integrate {
+            // s_k = s_{k−1} + Δt p_k (the measured increment Δt p̃_k = M (q_k − q_{k−1}) is
+            // the end-of-period momentum): A's s rows are Δt × its p rows plus I, and the
+            // noise maps through T = [I; Δt (I 0)]: Q_ss = Δt² Q_pp, Q_s· = Δt Q_p·.
+            let o = n + 6;
+            for r in 0..n {
+                for c in 0..o {
+                    self.a[(o + r, c)] = dt * self.a[(r, c)];
+                }
+                self.a[(o + r, o + r)] = 1.0;
+                self.xp[o + r] = self.x[o + r] + dt * self.xp[r];
+            }
+            for r in 0..n {
+                for c in 0..o {
+                    let v = dt * self.q[(r, c)];
+                    self.q[(o + r, c)] = v;
+                    self.q[(c, o + r)] = v;
+                }
+                for c in 0..n {
+                    self.q[(o + r, o + c)] = dt * dt * self.q[(r, c)];
+                }
+            }
+        }
         // P⁻ = A P Aᵀ + Q: tmp = P Aᵀ, then A tmp. Plain loops: nalgebra's dynamic gemm
         // hands matrices this size to matrixmultiply, which allocates packing buffers.
-        let nn = n + 6;
+        let nn = self.x.len();
         for r in 0..nn {
             for c in 0..nn {
                 let mut v = 0.0;
@@ -390,15 +479,16 @@ impl KalmanFilter {
         }
     }
 
-    /// Eqs. 14–15 with y = p_k and R_k = M σ²_q̇ M. `false` if the innovation covariance
+    /// Eqs. 14–15 with y = p_k and R_k = M σ²_q̇ M (integrated: y = Y_k, R_Y). `false` if the innovation covariance
     /// is not positive definite (cannot happen with σ_q̇ > 0 short of a broken input).
     fn update(&mut self, x: &EstimatorInput<'_>) -> bool {
         let n = self.n;
-        let nn = n + 6;
+        let nn = self.x.len();
+        let o = self.meas_offset();
         self.measurement_noise_into_s(x.mass);
         for r in 0..n {
             for c in 0..n {
-                self.s[(r, c)] += self.pm[(r, c)];
+                self.s[(r, c)] += self.pm[(o + r, o + c)];
             }
         }
         // In-place Cholesky S = L Lᵀ (lower triangle of `s`).
@@ -423,7 +513,7 @@ impl KalmanFilter {
         // G = L⁻¹ (C P⁻), ν' = L⁻¹ (y − C x⁻), by forward substitution.
         for c in 0..nn {
             for i in 0..n {
-                let mut v = self.pm[(i, c)];
+                let mut v = self.pm[(o + i, c)];
                 for k in 0..i {
                     v -= self.s[(i, k)] * self.g[(k, c)];
                 }
@@ -431,7 +521,8 @@ impl KalmanFilter {
             }
         }
         for i in 0..n {
-            let mut v = x.momentum[i] - self.xp[i];
+            let y = if self.integrate { self.y_int[i] } else { x.momentum[i] };
+            let mut v = y - self.xp[o + i];
             for k in 0..i {
                 v -= self.s[(i, k)] * self.nu[k];
             }
@@ -461,7 +552,7 @@ impl KalmanFilter {
     fn publish(&mut self, x: &EstimatorInput<'_>, out: &mut EstimatorOutput) {
         let n = self.n;
         let mut f = [0.0; 6];
-        f.copy_from_slice(&self.x[n..]);
+        f.copy_from_slice(&self.x[n..n + 6]);
         for j in 0..n {
             out.tau_ext[j] = (0..6).map(|a| x.jacobian[a * n + j] * f[a]).sum();
         }
@@ -524,6 +615,11 @@ impl Estimator for KalmanFilter {
             Some(prev) => {
                 let dt = x.t - prev;
                 if dt > 0.0 && dt.is_finite() {
+                    if self.integrate {
+                        for i in 0..n {
+                            self.y_int[i] += dt * x.momentum[i];
+                        }
+                    }
                     self.predict(dt);
                 } else {
                     // A repeated time stamp: no time passed, only the measurement update.
@@ -559,7 +655,7 @@ mod tests {
     fn discretisation_is_the_matrix_exponential_of_eqs_8_and_10() {
         let n = 3;
         let nn = n + 6;
-        let mut f = KalmanFilter::new(KalmanVariant::Classical, n, 125.0, None).unwrap();
+        let mut f = KalmanFilter::new(KalmanVariant::Classical, n, 125.0, None, false).unwrap();
         for k in 0..6 * n {
             f.jac_prev[k] = ((k * 5 % 7) as f64 - 3.0) * 0.2;
         }
@@ -610,9 +706,72 @@ mod tests {
         assert!((&qd - &f.q).amax() < 1e-10 * scale, "Q_d: {} vs scale {scale}", (&qd - &f.q).amax());
     }
 
+    /// Noise-free response of `f` to a wrench step on an arm held still at `q`: the drive
+    /// takes the load (τ = g − Jᵀf, p = 0). Samples until |f̂_force| first reaches 90 %.
+    fn step_response_samples(robot: &str, q: &[f64], mut f: KalmanFilter) -> usize {
+        let robot = crate::model::Robot::load(robot).unwrap();
+        let n = robot.model.nv;
+        let mut stage = crate::dynamics::ModelStage::new(
+            Box::new(crate::dynamics::RigidBodyDynamics::new(&robot)),
+            crate::dynamics::ModelStageConfig::for_rate(1000.0),
+        )
+        .unwrap();
+        let zero = vec![0.0; n];
+        let terms = stage.step(0.0, q, &zero).unwrap().clone();
+        let g: Vec<f64> = terms.gravity.iter().cloned().collect();
+        let mass: Vec<f64> = (0..n * n).map(|k| terms.mass[(k / n, k % n)]).collect();
+        let jac: Vec<f64> = (0..6 * n).map(|k| terms.jacobian[(k / n, k % n)]).collect();
+        let wrench = [10.0, -5.0, -20.0, 0.5, 0.0, 1.0];
+        let target = (wrench[..3].iter().map(|v| v * v).sum::<f64>()).sqrt();
+        let mut out = EstimatorOutput::new(n);
+        for k in 0..3000 {
+            let on = k >= 1000;
+            let tau: Vec<f64> = (0..n).map(|j| g[j] - if on { (0..6).map(|a| jac[a * n + j] * wrench[a]).sum::<f64>() } else { 0.0 }).collect();
+            let x = EstimatorInput {
+                t: k as f64 * 1e-3,
+                q,
+                qd: &zero,
+                tau: &tau,
+                tau_model: &g,
+                gravity: &g,
+                tau_friction: &zero,
+                momentum: &zero,
+                beta: &g,
+                mass: &mass,
+                jacobian: &jac,
+                qdd_lag: 0.0,
+                q_cmd: &[],
+            };
+            f.step(&x, &mut out);
+            let w = out.wrench.unwrap();
+            if on && (w[..3].iter().map(|v| v * v).sum::<f64>()).sqrt() >= 0.9 * target {
+                return k - 1000;
+            }
+        }
+        panic!("no 90 % response in 1.9 s");
+    }
+
+    /// The integrated measurement is quieter, not slower: at the same bandwidth its σ²_f
+    /// factor gives the paper form's response time to a wrench step, on both arms.
+    #[test]
+    fn the_integrated_filter_responds_as_fast_as_the_paper_form() {
+        for (robot, q) in [("ur5", vec![0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]), ("panda", vec![0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])] {
+            let n = q.len();
+            let paper = step_response_samples(robot, &q, KalmanFilter::new(KalmanVariant::Classical, n, 1000.0, None, false).unwrap());
+            let integ = step_response_samples(robot, &q, KalmanFilter::new(KalmanVariant::Classical, n, 1000.0, None, true).unwrap());
+            // The third-order rule alone (factor 1) is a quarter slower.
+            let mut plain = KalmanFilter::new(KalmanVariant::Classical, n, 1000.0, None, true).unwrap();
+            plain.response_match = 1.0;
+            let slow = step_response_samples(robot, &q, plain);
+            eprintln!("{robot}: 90 % after {paper} ms (paper form), {integ} ms (integrated), {slow} ms (factor 1)");
+            assert!(integ.abs_diff(paper) <= 2, "{robot}: {integ} vs {paper} ms");
+            assert!(slow > paper + 5, "{robot}: {slow} vs {paper} ms");
+        }
+    }
+
     #[test]
     fn rejects_bad_construction() {
-        assert!(KalmanFilter::new(KalmanVariant::Classical, 0, 1000.0, None).is_err());
-        assert!(KalmanFilter::new(KalmanVariant::Adaptive, 6, f64::NAN, None).is_err());
+        assert!(KalmanFilter::new(KalmanVariant::Classical, 0, 1000.0, None, false).is_err());
+        assert!(KalmanFilter::new(KalmanVariant::Adaptive, 6, f64::NAN, None, false).is_err());
     }
 }

@@ -70,7 +70,8 @@ pub struct KalmanCalibration {
     /// High-frequency torque noise per joint, N·m (information; δ and the curves carry it).
     #[serde(default)]
     pub tau_noise_std: Vec<f64>,
-    /// Target bandwidth σ²_f was chosen for, Hz (information).
+    /// Target bandwidth σ²_f was chosen for, Hz. The filter on the momentum's integral
+    /// (`kalman.rs`, backward-difference q̇) takes its own σ²_f for it at the first pose.
     #[serde(default)]
     pub bandwidth_hz: f64,
     /// √ of the wrench random walk's spectral density per axis: N/√s (fx, fy, fz),
