@@ -30,6 +30,9 @@
 //!   J_a, the exact limits for q_p → 0 and r → 0); the median over the free-motion
 //!   samples is taken. Both filters use the CKF's q_p here, so the AKF, with its smaller
 //!   σ²_Dyn, is faster at the same σ²_f — the paper's mechanism (§5.2.1).
+//!   This σ²_f is for the paper's measurement y = p; a filter that measures the
+//!   momentum's integral (backward-difference q̇, see `kalman.rs`) takes its own for the
+//!   same bandwidth.
 
 use std::path::{Path, PathBuf};
 
