@@ -232,6 +232,15 @@ fn trained_estimator_predicts_a_synthetic_recording() {
         assert!(j.test.r.unwrap() > 0.95, "joint {} test row {:?}", j.joint, j.test);
         assert!(j.c >= 0.1 && j.c <= 100.0 && j.gamma >= 0.01 && j.gamma <= 1.0);
     }
+    // The bar's figure: joint 7's load (k 100, 0.6 N·m) is a sixth of the others' (k 400–600),
+    // so it does not count as carrying load; the others' mean R does.
+    let (loaded, r) = report.load_carrying_r().unwrap();
+    assert_eq!(loaded, vec![1, 2, 3, 4, 5, 6]);
+    let want = report.joints[..6].iter().map(|j| j.test.r.unwrap()).sum::<f64>() / 6.0;
+    assert!((r - want).abs() < 1e-12, "{r} vs {want}");
+    let w = report.variance_weighted_r().unwrap();
+    let rs: Vec<f64> = report.joints.iter().map(|j| j.test.r.unwrap()).collect();
+    assert!(w >= rs.iter().cloned().fold(1.0, f64::min) && w <= rs.iter().cloned().fold(-1.0, f64::max), "{w} {rs:?}");
     // Deterministic: the same call gives the same model.
     let (again, _) = svr_train::train(&[rec], &[], &o, &mut |_, _| {}).unwrap();
     assert_eq!(again, model);

@@ -160,4 +160,13 @@ pub fn print_report(report: &TrainReport) {
         println!("{}", format_row(&j.joint.to_string(), "train", &j.train));
         println!("{}", format_row(&j.joint.to_string(), "test", &j.test));
     }
+    if let Some((joints, r)) = report.load_carrying_r() {
+        let list: Vec<String> = joints.iter().map(|j| j.to_string()).collect();
+        let weighted = report.variance_weighted_r().map_or("-".into(), |w| format!("{w:.4}"));
+        println!(
+            "test R over the joints that carry load (τ_ext σ ≥ {} of the largest: {}): {r:.4}; every joint weighted by its τ_ext variance: {weighted}",
+            wrenchflow_core::learn::svr_train::LOAD_SHARE,
+            list.join(", ")
+        );
+    }
 }

@@ -28,6 +28,8 @@ pub struct FitRow {
     pub williams_inside: f64,
     /// The threshold h* used.
     pub h_star: f64,
+    /// Standard deviation of the truth, N·m: how much load the joint carries in this set.
+    pub truth_sd: f64,
 }
 
 /// (XᵀX)⁻¹ of the design matrix [1, x] over the training inputs (row-major `n × p`).
@@ -96,6 +98,10 @@ pub fn fit_row(truth: &[f64], pred: &[f64], x: &[f64], p: usize, basis: &DMatrix
         mse: m.mse,
         williams_inside: inside as f64 / res.len().max(1) as f64,
         h_star,
+        truth_sd: {
+            let mt = truth.iter().sum::<f64>() / n;
+            (truth.iter().map(|t| (t - mt) * (t - mt)).sum::<f64>() / n).sqrt()
+        },
     }
 }
 

@@ -182,6 +182,35 @@ pub struct TrainReport {
     pub joints: Vec<JointReport>,
 }
 
+/// A joint "carries load" in a test set when its true τ_ext varies by at least this share
+/// of the most loaded joint's (standard deviations): on the public Panda files joints 2, 4
+/// and 6 (σ 5.1, 5.5, 1.7 N·m against ≤ 1.1 on the others).
+pub const LOAD_SHARE: f64 = 0.25;
+
+impl TrainReport {
+    /// The test R over the joints that carry load ([`LOAD_SHARE`]): (those joints,
+    /// 1-based, and their mean R), the figure paper 000's R is compared with.
+    pub fn load_carrying_r(&self) -> Option<(Vec<usize>, f64)> {
+        let top = self.joints.iter().map(|j| j.test.truth_sd).fold(0.0, f64::max);
+        let sel: Vec<(usize, f64)> =
+            self.joints.iter().filter(|j| top > 0.0 && j.test.truth_sd >= LOAD_SHARE * top).filter_map(|j| j.test.r.map(|r| (j.joint, r))).collect();
+        (!sel.is_empty()).then(|| (sel.iter().map(|s| s.0).collect(), sel.iter().map(|s| s.1).sum::<f64>() / sel.len() as f64))
+    }
+
+    /// The test R of every joint weighted by its τ_ext variance.
+    pub fn variance_weighted_r(&self) -> Option<f64> {
+        let (mut num, mut den) = (0.0, 0.0);
+        for j in &self.joints {
+            if let Some(r) = j.test.r {
+                let v = j.test.truth_sd * j.test.truth_sd;
+                num += v * r;
+                den += v;
+            }
+        }
+        (den > 0.0).then(|| num / den)
+    }
+}
+
 /// Rows of a split: (recording, row) pairs.
 type Rows = Vec<(usize, usize)>;
 
