@@ -62,9 +62,10 @@ fn free_motion_part(dir: &Path) -> PathBuf {
     path
 }
 
-fn cli(args: &[&str]) {
-    let out = std::process::Command::new(bin("wrenchflow")).args(args).output().unwrap();
-    assert!(out.status.success(), "wrenchflow {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+/// Runs `wrenchflow SUBCOMMAND... ARGS...` and asserts it succeeded.
+fn cli(subcommand: &[&str], args: &[String]) {
+    let out = std::process::Command::new(bin("wrenchflow")).args(subcommand).args(args).output().unwrap();
+    assert!(out.status.success(), "wrenchflow {subcommand:?} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 fn robot_flags() -> Vec<String> {
@@ -78,7 +79,7 @@ fn kalman_calibration(dir: &Path) -> PathBuf {
         let input = free_motion_part(dir);
         let mut args = robot_flags();
         args.extend(["--input".into(), input.display().to_string(), "-o".into(), path.display().to_string()]);
-        cli(&["calibrate"].into_iter().chain(args.iter().map(String::as_str)).collect::<Vec<_>>());
+        cli(&["calibrate"], &args);
     }
     path
 }
@@ -92,7 +93,7 @@ fn svr_model(dir: &Path) -> PathBuf {
         args.extend([flag.into(), v.into()]);
     }
     args.push("--quiet".into());
-    cli(&["train", "svr"].into_iter().chain(args.iter().map(String::as_str)).collect::<Vec<_>>());
+    cli(&["train", "svr"], &args);
     path
 }
 
@@ -200,7 +201,7 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
         if dynamics == "rnea+gbt" {
             args.push("--residual".into());
         }
-        cli(&["train", "gbt"].into_iter().chain(args.iter().map(String::as_str)).collect::<Vec<_>>());
+        cli(&["train", "gbt"], &args);
         let all_args: Vec<PipelineArgs> = ["momentum", "direct"]
             .into_iter()
             .map(|e| PipelineArgs { estimator: e.into(), dynamics: Some(dynamics.into()), gbt_model: Some(model.clone()), ..Default::default() })

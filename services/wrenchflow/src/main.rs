@@ -336,31 +336,24 @@ async fn main() -> anyhow::Result<()> {
             // The simulator publishes at its scenario's period, whatever the stages are told:
             // its rate is the graph's, and a --rate that disagrees is refused (the stages'
             // filters would be designed for the wrong rate).
-            let sim_rate = |s: &str| -> anyhow::Result<f64> {
-                let sc = wrenchflow_core::sim::Scenario::load(s).map_err(|e| anyhow::anyhow!("--sim {s}: {e}"))?;
-                let r = 1.0 / sc.period_s;
-                if let Some(given) = rate {
-                    if (given - r).abs() > 1e-6 * r {
-                        anyhow::bail!("--rate {given} disagrees with scenario {s}, which publishes every {} s ({r} Hz)", sc.period_s);
-                    }
-                }
-                Ok(r)
-            };
             let (source, default_rate) = match (sim, replay) {
-                (Some(s), None) => {
-                    let r = sim_rate(&s)?;
-                    (wrenchflow::graph::SourceSpec::Sim { scenario: s, duration: None }, r)
-                }
+                (Some(_), Some(_)) => anyhow::bail!("--sim and --replay exclude each other"),
                 (None, Some(p)) => {
                     let src = wrenchflow::estimate::open_replay(&robot, &wire, &p)?;
                     let r = wrenchflow::estimate::nominal_rate(None, &src);
                     (wrenchflow::graph::SourceSpec::Replay { path: p, speed: 1.0, fast: false, looping }, r)
                 }
-                (None, None) => {
-                    let r = sim_rate("free_motion")?;
-                    (wrenchflow::graph::SourceSpec::Sim { scenario: "free_motion".into(), duration: None }, r)
+                (s, None) => {
+                    let s = s.unwrap_or_else(|| "free_motion".into());
+                    let sc = wrenchflow_core::sim::Scenario::load(&s).map_err(|e| anyhow::anyhow!("--sim {s}: {e}"))?;
+                    let r = 1.0 / sc.period_s;
+                    if let Some(given) = rate {
+                        if (given - r).abs() > 1e-6 * r {
+                            anyhow::bail!("--rate {given} disagrees with scenario {s}, which publishes every {} s ({r} Hz)", sc.period_s);
+                        }
+                    }
+                    (wrenchflow::graph::SourceSpec::Sim { scenario: s, duration: None }, r)
                 }
-                (Some(_), Some(_)) => anyhow::bail!("--sim and --replay exclude each other"),
             };
             let mut ests = Vec::new();
             for e in if estimators.is_empty() { vec!["momentum".to_string()] } else { estimators } {

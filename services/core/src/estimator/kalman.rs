@@ -210,7 +210,9 @@ impl KalmanFilter {
                 // The integrated filter derives its σ²_f from the bandwidth (a file without
                 // one: the default's).
                 let bw = if c.bandwidth_hz > 0.0 && c.bandwidth_hz.is_finite() { c.bandwidth_hz } else { default_bandwidth_hz(sample_hz) };
-                (DynNoise::Calibrated(Box::new(c)), dyn_var, hma, qd_var, Some(qf), bw, msma)
+                // Integrated, the file's σ²_f (for the paper's measurement) is not used: the
+                // filter takes its own for `bw` at the first pose.
+                (DynNoise::Calibrated(Box::new(c)), dyn_var, hma, qd_var, (!integrate).then_some(qf), bw, msma)
             }
             None => {
                 let dyn_var = vec![DEFAULT_DYN_STD * DEFAULT_DYN_STD; n];
@@ -343,8 +345,8 @@ impl KalmanFilter {
 
     fn start(&mut self, x: &EstimatorInput<'_>) {
         let n = self.n;
-        // Integrated: the calibration's σ²_f is for the white measurement; the same
-        // bandwidth needs the integrated rule's.
+        // Without a calibration σ²_f is set on the first pose; integrated, on every start's
+        // (the calibration's is for the paper's measurement, see `new`).
         if self.qf.is_none() || self.integrate {
             self.qf = Some(self.default_qf(x.mass, x.jacobian));
         }
@@ -355,12 +357,12 @@ impl KalmanFilter {
         self.x[..n].copy_from_slice(x.momentum);
         self.x[n..n + 6].copy_from_slice(&f0);
         self.p.fill(0.0);
+        self.measurement_noise_into_s(x.mass);
         if self.integrate {
             // s and Y start at 0; the reference's own noise M δq₀ is s's uncertainty, and
             // p̃₀ = p₀ + M (δq₀ − δq₋₁)/Δt shares it: cov = R_Y / Δt, R_p = 2 R_Y / Δt².
             self.x[n + 6..].fill(0.0);
             self.y_int.fill(0.0);
-            self.measurement_noise_into_s(x.mass);
             let dt = 1.0 / self.sample_hz;
             for r in 0..n {
                 for c in 0..n {
@@ -372,7 +374,6 @@ impl KalmanFilter {
                 }
             }
         } else {
-            self.measurement_noise_into_s(x.mass);
             for r in 0..n {
                 for c in 0..n {
                     self.p[(r, c)] = self.s[(r, c)];

@@ -66,8 +66,9 @@
 //! samples of it). Over the same 18 ms the momentum the observer measures from is
 //! refined by a least-squares fit ([`StartReference`], backward-difference q̇ only):
 //! Panda free_motion 0.259 → 0.233 N, sinusoidal 0.502 → 0.449 N, constant 0.600 →
-//! 0.571 N, but sim-ur5 free_motion 0.202 → 0.238 N (`scripts/accuracy.sh momentum`). The alternative, the quasi-static −(τ − β), is wrong by ṗ = M q̈ + Ṁ q̇
-//! when the stream starts mid-motion, and on a real arm at rest it reads the static
+//! 0.571 N, but sim-ur5 free_motion 0.202 → 0.238 N (`scripts/accuracy.sh momentum`).
+//! The alternative, the quasi-static −(τ − β), is wrong by ṗ = M q̈ + Ṁ q̇ when the
+//! stream starts mid-motion, and on a real arm at rest it reads the static
 //! friction as external torque. Measured with an env-gated scratch build, |F| RMSE
 //! (`scripts/accuracy.sh momentum`, `scripts/ur5_real.sh`), no contact vs quasi-static:
 //! Panda free_motion 0.259 vs 0.298 N, payload (loaded from the start) 0.264 vs 0.128 N;
