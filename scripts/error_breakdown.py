@@ -15,6 +15,9 @@ Usage:
   error_breakdown.py events RECORDING.csv EST.csv
       collision events (rising edges) with |F|, UR's |F| and max |qd| there; peaks > 25 N
       per 0.5 s window.
+  error_breakdown.py after-step RECORDING.csv EST.csv T_ON
+      force error vector RMS (N) in windows 0-20, 20-50, 50-100, 100-200, 200-500 and
+      500-2000 ms after a load step at T_ON s.
 Env: DATA [default: /work/shared/data].
 """
 import csv
@@ -116,9 +119,19 @@ def events(rec, est):
     print(f"peaks > 25 N per 0.5 s window: {peaks}")
 
 
+def after_step(rec, est, t_on):
+    d, e = rows(rec), rows(est)
+    k0 = next(k for k, r in enumerate(d) if float(r["t"]) >= float(t_on) - 1e-9)
+    out = []
+    for a, b in ((0, 20), (20, 50), (50, 100), (100, 200), (200, 500), (500, 2000)):
+        sq = [sum((float(e[k]["fext_" + x]) - float(d[k]["fext_" + x])) ** 2 for x in ("fx", "fy", "fz")) for k in range(k0 + a, min(k0 + b, len(d)))]
+        out.append(f"{a}-{b} ms {math.sqrt(sum(sq) / len(sq)):.3f}")
+    print("  ".join(out))
+
+
 if __name__ == "__main__":
     cmd, args = sys.argv[1] if len(sys.argv) > 1 else "", sys.argv[2:]
-    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events}
+    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events, "after-step": after_step}
     if cmd == "transitions" and len(args) >= 2:
         transitions(args[0], args[1:])
     elif cmd in fns:
