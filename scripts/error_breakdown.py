@@ -10,6 +10,11 @@ Usage:
       EST_DIR/NAME.csv is the estimate of DATA/ur5-ntnu/NAME.csv.
   error_breakdown.py by-reference RECORDING.csv EST.csv
       F/T file: bias and RMSE of tared |F| by the tared sensor |F| (5 N bins).
+  error_breakdown.py rest-joints RECORDING.csv EST.csv
+      F/T file: per joint, R of tau_ext against its least-squares fit on the tared sensor
+      force (what of the pushes reaches the joint), and the mean and sd of tau_ext on the
+      rows with sensor |F| < 1 N before the first row of 5 N and from it on (what the
+      friction holds with no load; run the estimate with --stiction-band 0 to see it).
   error_breakdown.py chatter RECORDING.csv
       per joint, RMS of tau_ext truth minus its centred 3- and 11-sample means.
   error_breakdown.py events RECORDING.csv EST.csv
@@ -90,6 +95,54 @@ def by_reference(rec, est):
             print(f"sensor |F| {lo}-{hi:g} N: n {len(s)} bias {sum(s) / len(s):+.2f} rms {rms(s):.2f} share of squared error {sum(x * x for x in s) / total:.2f}")
 
 
+def solve(a, b):
+    """Gaussian elimination with partial pivoting: a x = b (a small, square, non-singular)."""
+    n = len(b)
+    m = [row[:] + [v] for row, v in zip(a, b)]
+    for c in range(n):
+        p = max(range(c, n), key=lambda r: abs(m[r][c]))
+        m[c], m[p] = m[p], m[c]
+        for r in range(c + 1, n):
+            f = m[r][c] / m[c][c]
+            for k in range(c, n + 1):
+                m[r][k] -= f * m[c][k]
+    x = [0.0] * n
+    for r in range(n - 1, -1, -1):
+        x[r] = (m[r][n] - sum(m[r][k] * x[k] for k in range(r + 1, n))) / m[r][r]
+    return x
+
+
+def corr(a, b):
+    ma, mb = sum(a) / len(a), sum(b) / len(b)
+    sab = sum((x - ma) * (y - mb) for x, y in zip(a, b))
+    saa, sbb = sum((x - ma) ** 2 for x in a), sum((y - mb) ** 2 for y in b)
+    return sab / math.sqrt(saa * sbb) if saa > 0 and sbb > 0 else float("nan")
+
+
+def mean_sd(v):
+    m = sum(v) / len(v)
+    return m, math.sqrt(sum((x - m) ** 2 for x in v) / len(v))
+
+
+def rest_joints(rec, est):
+    d, e = rows(rec), rows(est)
+    n = min(len(d), len(e))
+    tare = [sum(float(r["ft_" + a]) for r in d[:20]) / 20 for a in AX]
+    f = [[float(r["ft_" + a]) - tare[i] for i, a in enumerate(AX)] + [1.0] for r in d[:n]]
+    fs = [math.sqrt(sum(x * x for x in v[:3])) for v in f]
+    first = next((k for k, v in enumerate(fs) if v >= 5.0), n)
+    for j in range(1, joints(e[0], "tau_ext_") + 1):
+        tau = [float(r[f"tau_ext_{j}"]) for r in e[:n]]
+        ata = [[sum(v[a] * v[b] for v in f) for b in range(4)] for a in range(4)]
+        c = solve(ata, [sum(v[a] * t for v, t in zip(f, tau)) for a in range(4)])
+        r = corr(tau, [sum(ci * vi for ci, vi in zip(c, v)) for v in f])
+        parts = []
+        for name, ks in (("before", range(first)), ("from", range(first, n))):
+            v = [tau[k] for k in ks if fs[k] < 1.0]
+            parts.append(f"{name} first 5 N push: n {len(v)} mean {mean_sd(v)[0]:+.2f} sd {mean_sd(v)[1]:.2f}" if v else f"{name}: no rows")
+        print(f"joint {j}: R with the sensor force {r:.2f}; sensor |F| < 1 N " + "; ".join(parts))
+
+
 def chatter(rec):
     d = rows(rec)
     n_j = joints(d[0], "tau_ext_")
@@ -131,7 +184,7 @@ def after_step(rec, est, t_on):
 
 if __name__ == "__main__":
     cmd, args = sys.argv[1] if len(sys.argv) > 1 else "", sys.argv[2:]
-    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events, "after-step": after_step}
+    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events, "after-step": after_step, "rest-joints": rest_joints}
     if cmd == "transitions" and len(args) >= 2:
         transitions(args[0], args[1:])
     elif cmd in fns:

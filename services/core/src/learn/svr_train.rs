@@ -183,8 +183,11 @@ pub struct TrainReport {
 }
 
 /// A joint "carries load" in a test set when its true τ_ext varies by at least this share
-/// of the most loaded joint's (standard deviations): on the public Panda files joints 2, 4
-/// and 6 (σ 5.1, 5.5, 1.7 N·m against ≤ 1.1 on the others).
+/// of the most loaded joint's (standard deviations). A choice, not a fit; on the default
+/// training's test set (the public Panda files' last 30 %: τ_ext σ 6.03 / 5.41 / 1.34 N·m
+/// on joints 2 / 4 / 6, ≤ 0.47 on the others) any share from 0.23 to 0.89 picks joints 2
+/// and 4, 0.08–0.22 adds joint 6 (its mean test R 0.974 → 0.980), and only below 0.077
+/// does a joint whose load is within the noise enter (joint 3, R 0.61: mean 0.888).
 pub const LOAD_SHARE: f64 = 0.25;
 
 impl TrainReport {
