@@ -62,6 +62,7 @@ pub struct TrainGbtArgs {
     /// Histogram bins per input.
     #[arg(long, default_value_t = GbtOptions::default().max_bins)]
     pub bins: usize,
+    /// Seed of the row and input subsampling (same seed, same files: the same trees).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Seconds left out at the start of each recording (the q̈ filter's start-up).
