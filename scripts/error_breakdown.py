@@ -131,15 +131,19 @@ def rest_joints(rec, est):
     f = [[float(r["ft_" + a]) - tare[i] for i, a in enumerate(AX)] + [1.0] for r in d[:n]]
     fs = [math.sqrt(sum(x * x for x in v[:3])) for v in f]
     first = next((k for k, v in enumerate(fs) if v >= 5.0), n)
+    ata = [[sum(v[a] * v[b] for v in f) for b in range(4)] for a in range(4)]
     for j in range(1, joints(e[0], "tau_ext_") + 1):
         tau = [float(r[f"tau_ext_{j}"]) for r in e[:n]]
-        ata = [[sum(v[a] * v[b] for v in f) for b in range(4)] for a in range(4)]
         c = solve(ata, [sum(v[a] * t for v, t in zip(f, tau)) for a in range(4)])
         r = corr(tau, [sum(ci * vi for ci, vi in zip(c, v)) for v in f])
         parts = []
         for name, ks in (("before", range(first)), ("from", range(first, n))):
             v = [tau[k] for k in ks if fs[k] < 1.0]
-            parts.append(f"{name} first 5 N push: n {len(v)} mean {mean_sd(v)[0]:+.2f} sd {mean_sd(v)[1]:.2f}" if v else f"{name}: no rows")
+            if v:
+                m, sd = mean_sd(v)
+                parts.append(f"{name} first 5 N push: n {len(v)} mean {m:+.2f} sd {sd:.2f}")
+            else:
+                parts.append(f"{name} first 5 N push: no rows")
         print(f"joint {j}: R with the sensor force {r:.2f}; sensor |F| < 1 N " + "; ".join(parts))
 
 

@@ -193,6 +193,8 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
     let dir = std::env::temp_dir().join(format!("wf-graph-{}-gbt", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let input = free_motion_part(&dir);
+    // The rigid body's direct estimate, which the trees must change.
+    let rnea = wrenchflow::estimate::estimate(&robot_args().load().unwrap(), "panda", &PipelineArgs { estimator: "direct".into(), ..Default::default() }, &fixture("collision_pulse.csv")).unwrap();
     for dynamics in ["gbt", "rnea+gbt"] {
         let model = dir.join(format!("{dynamics}.json"));
         let mut args = robot_flags();
@@ -208,7 +210,6 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
             .collect();
         let (offline, _) = graph_matches_estimate(false, &all_args).await;
         // The trees are in the loop: their τ differs from the rigid body's.
-        let rnea = wrenchflow::estimate::estimate(&robot_args().load().unwrap(), "panda", &PipelineArgs { estimator: "direct".into(), ..Default::default() }, &fixture("collision_pulse.csv")).unwrap();
         let differs = offline[1].rows.iter().zip(&rnea.rows).any(|(a, b)| a.tau_ext.iter().zip(&b.tau_ext).any(|(x, y)| (x - y).abs() > 1e-3));
         assert!(differs, "{dynamics}: direct's τ_ext is the rigid body's");
     }

@@ -29,6 +29,7 @@ pub mod consistent;
 pub mod data;
 pub mod params;
 
+use std::borrow::Cow;
 use std::fmt;
 use std::path::PathBuf;
 
@@ -588,16 +589,14 @@ pub fn identify_recordings(robot: &Robot, recs: &[Recording], opts: &IdentifyOpt
         rec.check()?;
         // Aligned on a copy only when there is a lag to align by.
         let lag = opts.lag(robot);
-        let aligned;
         let rec = if lag > 0.0 {
             let mut r = rec.clone();
             r.align_torque(lag);
-            aligned = r;
-            &aligned
+            Cow::Owned(r)
         } else {
-            rec
+            Cow::Borrowed(rec)
         };
-        prepare(rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
+        prepare(&rec, f, opts.filter_hz, opts.trim_s, opts.decimate, opts.velocity_scale, &mut prep)?;
     }
     let names: Vec<String> = recs.iter().map(|r| r.name.clone()).collect();
     identify_prepared(robot, &prep, &names, opts)

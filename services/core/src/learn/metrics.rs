@@ -77,9 +77,9 @@ pub fn fit_row(truth: &[f64], pred: &[f64], x: &[f64], p: usize, basis: &DMatrix
     let m = metrics::compute(truth, pred);
     let h_star = 3.0 * (p as f64 + 1.0) / n_train.max(1) as f64;
     let res: Vec<f64> = truth.iter().zip(pred).map(|(t, e)| t - e).collect();
-    let n = res.len().max(1) as f64;
-    let mean = res.iter().sum::<f64>() / n;
-    let sd = (res.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / n).sqrt();
+    // Population σ (0 for an empty set: `max` drops variance's NaN).
+    let sd_of = |v: &[f64]| metrics::variance(v.iter().copied()).0.max(0.0).sqrt();
+    let sd = sd_of(&res);
     let mut inside = 0usize;
     for (k, r) in res.iter().enumerate() {
         let z = if sd > 0.0 { r / sd } else { 0.0 };
@@ -98,10 +98,7 @@ pub fn fit_row(truth: &[f64], pred: &[f64], x: &[f64], p: usize, basis: &DMatrix
         mse: m.mse,
         williams_inside: inside as f64 / res.len().max(1) as f64,
         h_star,
-        truth_sd: {
-            let mt = truth.iter().sum::<f64>() / n;
-            (truth.iter().map(|t| (t - mt) * (t - mt)).sum::<f64>() / n).sqrt()
-        },
+        truth_sd: sd_of(truth),
     }
 }
 
