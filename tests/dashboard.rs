@@ -104,9 +104,11 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
         b.wait_for(&format!("!document.getElementById('swap-{to}').disabled"), long, |v| v == true).await;
         b.eval(&format!("document.getElementById('swap-{to}').click(), document.getElementById('swap-reply').textContent")).await;
         let reply = b
-            .wait_for("document.getElementById('swap-reply').dataset.ok + ' ' + document.getElementById('swap-reply').textContent", long, |v| {
-                v.as_str().is_some_and(|s| s.contains(&format!(" {to}: ")))
-            })
+            .wait_for(
+                "document.getElementById('swap-reply').dataset.ok + ' ' + document.getElementById('swap-reply').textContent",
+                long,
+                |v| v.as_str().is_some_and(|s| s.contains(&format!(" {to}: "))),
+            )
             .await;
         eprintln!("page shows the swap reply: {reply}");
         let reply = reply.as_str().unwrap();

@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use prost::Message;
+use wrenchflow::estimate::PipelineArgs;
 use wrenchflow_bus::RobotArgs;
 use wrenchflow_core::msg::StopCommand;
-use wrenchflow::estimate::PipelineArgs;
 use wrenchflow_integration::*;
 
 fn robot_args() -> RobotArgs {
@@ -132,11 +132,7 @@ async fn graph_matches_estimate(in_process: bool, all_args: &[PipelineArgs]) -> 
     // Watch the stop orders from our own session, connected to the launcher's hub.
     let watch_port = p[p.len() - 1];
     let watcher = session(&node_args(watch_port, Some(p[0]))).await;
-    let stops = watcher
-        .declare_subscriber("wf/panda/safety/stop")
-        .with(zenoh::handlers::FifoChannel::new(1 << 14))
-        .await
-        .unwrap();
+    let stops = watcher.declare_subscriber("wf/panda/safety/stop").with(zenoh::handlers::FifoChannel::new(1 << 14)).await.unwrap();
     let opts = wrenchflow::run::RunOptions {
         speed: 2.0,
         fast: false,
@@ -194,7 +190,13 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
     std::fs::create_dir_all(&dir).unwrap();
     let input = free_motion_part(&dir);
     // The rigid body's direct estimate, which the trees must change.
-    let rnea = wrenchflow::estimate::estimate(&robot_args().load().unwrap(), "panda", &PipelineArgs { estimator: "direct".into(), ..Default::default() }, &fixture("collision_pulse.csv")).unwrap();
+    let rnea = wrenchflow::estimate::estimate(
+        &robot_args().load().unwrap(),
+        "panda",
+        &PipelineArgs { estimator: "direct".into(), ..Default::default() },
+        &fixture("collision_pulse.csv"),
+    )
+    .unwrap();
     for dynamics in ["gbt", "rnea+gbt"] {
         let model = dir.join(format!("{dynamics}.json"));
         let mut args = robot_flags();
@@ -206,11 +208,17 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
         cli(&["train", "gbt"], &args);
         let all_args: Vec<PipelineArgs> = ["momentum", "direct"]
             .into_iter()
-            .map(|e| PipelineArgs { estimator: e.into(), dynamics: Some(dynamics.into()), gbt_model: Some(model.clone()), ..Default::default() })
+            .map(|e| PipelineArgs {
+                estimator: e.into(),
+                dynamics: Some(dynamics.into()),
+                gbt_model: Some(model.clone()),
+                ..Default::default()
+            })
             .collect();
         let (offline, _) = graph_matches_estimate(false, &all_args).await;
         // The trees are in the loop: their τ differs from the rigid body's.
-        let differs = offline[1].rows.iter().zip(&rnea.rows).any(|(a, b)| a.tau_ext.iter().zip(&b.tau_ext).any(|(x, y)| (x - y).abs() > 1e-3));
+        let differs =
+            offline[1].rows.iter().zip(&rnea.rows).any(|(a, b)| a.tau_ext.iter().zip(&b.tau_ext).any(|(x, y)| (x - y).abs() > 1e-3));
         assert!(differs, "{dynamics}: direct's τ_ext is the rigid body's");
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -165,9 +165,8 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
     let switches = collect(hub.declare_subscriber("wf/ur5/config/active_estimator").with(fifo()).await.unwrap(), |b, t| {
         Some((t, ActiveEstimator::decode(b).ok()?))
     });
-    let events = collect(hub.declare_subscriber("wf/ur5/safety/events").with(fifo()).await.unwrap(), |b, _| {
-        SafetyState::decode(b).ok()?.last_event
-    });
+    let events =
+        collect(hub.declare_subscriber("wf/ur5/safety/events").with(fifo()).await.unwrap(), |b, _| SafetyState::decode(b).ok()?.last_event);
     let _token = hub.liveliness().declare_token("wf/ur5/alive/test/watch").await.unwrap();
 
     let mut lines = ProcessGraph::command_lines(&spec, &["wf/ur5/alive/test/watch".to_string()]);
@@ -249,7 +248,9 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         let to = if active == "a" { "b" } else { "a" };
         let before = latest(&wrench).unwrap().seq;
         let t_req = now_ns();
-        let reply = wrenchflow_bus::swap::request(&hub, "ur5", to, Duration::from_secs(3)).await.unwrap_or_else(|e| panic!("swap {i} to {to}: {e}"));
+        let reply = wrenchflow_bus::swap::request(&hub, "ur5", to, Duration::from_secs(3))
+            .await
+            .unwrap_or_else(|e| panic!("swap {i} to {to}: {e}"));
         if reply == "already active" {
             overtaken += 1;
             assert!(overtaken <= 5, "swap {i}: {to} kept becoming active on its own ({overtaken} times)");
@@ -287,11 +288,16 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         fo_ms.push((first.t_ns - t_kill) as f64 / 1e6);
         fo_samples.push(first.seq as f64 - before as f64);
         // The ActiveEstimator report travels apart from the wrench stream: wait for it too.
-        let last_failover = || switches.lock().unwrap().iter().rev().find(|(_, s)| s.kind == SwitchKind::Failover as i32).map(|(_, s)| s.clone());
+        let last_failover =
+            || switches.lock().unwrap().iter().rev().find(|(_, s)| s.kind == SwitchKind::Failover as i32).map(|(_, s)| s.clone());
         wait_until("the fail-over report", Duration::from_secs(2), || last_failover().is_some_and(|s| s.previous == active)).await;
         let sw = last_failover().unwrap();
         assert_eq!((sw.previous.as_str(), sw.active.as_str()), (active.as_str(), standby), "fail-over {k}: {sw:?}");
-        assert!(sw.detail.contains(&format!("liveliness token of {active} vanished")) || sw.detail.contains("missed its deadline"), "{}", sw.detail);
+        assert!(
+            sw.detail.contains(&format!("liveliness token of {active} vanished")) || sw.detail.contains("missed its deadline"),
+            "{}",
+            sw.detail
+        );
         // The killed one restarts and rejoins as a shadow.
         g.spawn_estimator(&active);
         let restarted = active.clone();

@@ -39,8 +39,15 @@ fn start_recorder(port: u16, hub: u16, out: &std::path::Path) -> Proc {
 fn start_bridge(port: u16, hub: u16, seconds: u32) -> Proc {
     let mut a = node_args(port, Some(hub)).to_cli();
     a.extend(args(&[
-        "--robot", "ur5", "--sim", "free_motion", "--duration", &seconds.to_string(),
-        "--no-safety-watchdog", "--wait-for", "wf/ur5/alive/recorder/*",
+        "--robot",
+        "ur5",
+        "--sim",
+        "free_motion",
+        "--duration",
+        &seconds.to_string(),
+        "--no-safety-watchdog",
+        "--wait-for",
+        "wf/ur5/alive/recorder/*",
     ]));
     Proc::spawn("drive-bridge", &a)
 }

@@ -18,7 +18,8 @@ struct Collected {
 async fn collect(robot: &str, bridge_args: Vec<String>, timeout: Duration) -> Collected {
     let p = ports(2);
     let session = session(&node_args(p[0], None)).await;
-    let js_sub = session.declare_subscriber(format!("wf/{robot}/joint_state")).with(zenoh::handlers::FifoChannel::new(1 << 16)).await.unwrap();
+    let js_sub =
+        session.declare_subscriber(format!("wf/{robot}/joint_state")).with(zenoh::handlers::FifoChannel::new(1 << 16)).await.unwrap();
     let truth_sub = session.declare_subscriber(format!("wf/{robot}/truth")).with(zenoh::handlers::FifoChannel::new(1 << 16)).await.unwrap();
     let _token = session.liveliness().declare_token(format!("wf/{robot}/alive/test/collector")).await.unwrap();
 
@@ -62,12 +63,7 @@ async fn replay_of_the_ur5_force_sensor_file_publishes_every_row_in_order() {
     let rows: Vec<&str> = text.lines().skip(1).filter(|l| !l.trim().is_empty()).collect();
     let t_file: Vec<f64> = rows.iter().map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
 
-    let c = collect(
-        "ur5",
-        args(&["--robot", "ur5", "--replay", file.to_str().unwrap(), "--speed", "10"]),
-        Duration::from_secs(60),
-    )
-    .await;
+    let c = collect("ur5", args(&["--robot", "ur5", "--replay", file.to_str().unwrap(), "--speed", "10"]), Duration::from_secs(60)).await;
     let seqs: Vec<u64> = c.states.iter().map(|s| s.header.as_ref().unwrap().seq).collect();
     assert_contiguous(&seqs, rows.len(), "joint_state");
     // Every row, in the file's order, carrying its own `t`.
@@ -82,12 +78,7 @@ async fn replay_of_the_ur5_force_sensor_file_publishes_every_row_in_order() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn ten_seconds_of_sim_publish_every_sample_with_truth() {
-    let c = collect(
-        "ur5",
-        args(&["--robot", "ur5", "--sim", "free_motion", "--duration", "10"]),
-        Duration::from_secs(60),
-    )
-    .await;
+    let c = collect("ur5", args(&["--robot", "ur5", "--sim", "free_motion", "--duration", "10"]), Duration::from_secs(60)).await;
     let seqs: Vec<u64> = c.states.iter().map(|s| s.header.as_ref().unwrap().seq).collect();
     assert_contiguous(&seqs, 10_000, "joint_state");
     let tseqs: Vec<u64> = c.truths.iter().map(|s| s.header.as_ref().unwrap().seq).collect();

@@ -14,7 +14,5 @@ fn main() {
     let out = PathBuf::from(std::env::var("OUT_DIR").unwrap());
     let bytes = prost::Message::encode_to_vec(&fds);
     std::fs::write(out.join("wrenchflow_descriptor.bin"), bytes).unwrap();
-    prost_build::Config::new()
-        .compile_fds(fds)
-        .expect("prost code generation");
+    prost_build::Config::new().compile_fds(fds).expect("prost code generation");
 }

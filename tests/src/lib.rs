@@ -57,7 +57,8 @@ pub fn bin(name: &str) -> PathBuf {
 /// such as CARGO_HOME, CARGO_TARGET_DIR or CARGO_BUILD_*, which the inner build needs).
 fn cargo_set_for_this_crate(name: &str) -> bool {
     const PREFIXES: [&str; 6] = ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_CFG_", "CARGO_FEATURE_", "CARGO_BIN_EXE_", "DEP_"];
-    const NAMES: [&str; 6] = ["CARGO_CRATE_NAME", "CARGO_BIN_NAME", "CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "CARGO_RUSTC_CURRENT_DIR", "OUT_DIR"];
+    const NAMES: [&str; 6] =
+        ["CARGO_CRATE_NAME", "CARGO_BIN_NAME", "CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "CARGO_RUSTC_CURRENT_DIR", "OUT_DIR"];
     PREFIXES.iter().any(|p| name.starts_with(p)) || NAMES.contains(&name)
 }
 

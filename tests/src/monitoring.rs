@@ -181,8 +181,10 @@ impl Browser {
         // Evaluating before the navigation has committed would run on the previous
         // (blank) document: wait until the page itself has loaded.
         let want = url.to_string();
-        b.wait_for("location.href + ' ' + document.readyState", Duration::from_secs(30), |v| v.as_str() == Some(&format!("{want} complete")))
-            .await;
+        b.wait_for("location.href + ' ' + document.readyState", Duration::from_secs(30), |v| {
+            v.as_str() == Some(&format!("{want} complete"))
+        })
+        .await;
     }
 
     /// Sends one command and waits for its result (events in between are skipped).
@@ -304,9 +306,7 @@ pub fn http_get(hostport: &str, path: &str) -> std::io::Result<String> {
     loop {
         if let Some(end) = find_header_end(&raw) {
             let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
-            let len = head
-                .lines()
-                .find_map(|l| l.strip_prefix("content-length:").map(|v| v.trim().parse::<usize>().unwrap_or(0)));
+            let len = head.lines().find_map(|l| l.strip_prefix("content-length:").map(|v| v.trim().parse::<usize>().unwrap_or(0)));
             if let Some(len) = len {
                 if raw.len() >= end + 4 + len {
                     return Ok(String::from_utf8_lossy(&raw[end + 4..end + 4 + len]).into_owned());

@@ -75,14 +75,11 @@ impl ZenohArgs {
 
     pub fn to_config(&self) -> anyhow::Result<Config> {
         let mut config = match &self.zenoh_config {
-            Some(path) => Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("Zenoh config file {path}: {e}"))?,
+            Some(path) => Config::from_file(path).map_err(|e| anyhow::anyhow!("Zenoh config file {path}: {e}"))?,
             None => Config::default(),
         };
         let set = |config: &mut Config, key: &str, value: String| -> anyhow::Result<()> {
-            config
-                .insert_json5(key, &value)
-                .map_err(|e| anyhow::anyhow!("Zenoh config {key} = {value}: {e}"))
+            config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("Zenoh config {key} = {value}: {e}"))
         };
         if let Some(mode) = self.mode {
             let w = match mode {
@@ -102,9 +99,7 @@ impl ZenohArgs {
             set(&mut config, "scouting/multicast/enabled", "false".to_string())?;
         }
         for kv in &self.cfg {
-            let (k, v) = kv
-                .split_once(':')
-                .ok_or_else(|| anyhow::anyhow!("--cfg {kv}: expected KEY:VALUE"))?;
+            let (k, v) = kv.split_once(':').ok_or_else(|| anyhow::anyhow!("--cfg {kv}: expected KEY:VALUE"))?;
             set(&mut config, k, v.to_string())?;
         }
         Ok(config)
@@ -113,7 +108,7 @@ impl ZenohArgs {
 
 /// Logs through `tracing`, filtered by RUST_LOG (default: info).
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }

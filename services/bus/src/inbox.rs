@@ -29,7 +29,12 @@ impl Inbox {
     }
 
     /// The sample on `key`, or `None` when it must be dropped (already counted).
-    pub fn admit<M: Message + Default + Headed + MessageName>(&mut self, key: &str, payload: &[u8], received_ns: u64) -> Option<Admitted<M>> {
+    pub fn admit<M: Message + Default + Headed + MessageName>(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        received_ns: u64,
+    ) -> Option<Admitted<M>> {
         self.status.sample_in();
         let msg = match decode::<M>(key, payload) {
             Ok(m) => m,
@@ -58,7 +63,11 @@ impl Inbox {
     }
 
     /// [`Self::admit`] for a Zenoh sample.
-    pub fn admit_sample<M: Message + Default + Headed + MessageName>(&mut self, s: &zenoh::sample::Sample, received_ns: u64) -> Option<Admitted<M>> {
+    pub fn admit_sample<M: Message + Default + Headed + MessageName>(
+        &mut self,
+        s: &zenoh::sample::Sample,
+        received_ns: u64,
+    ) -> Option<Admitted<M>> {
         self.admit(s.key_expr().as_str(), &s.payload().to_bytes(), received_ns)
     }
 }

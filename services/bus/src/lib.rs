@@ -63,10 +63,7 @@ impl Pub {
     /// Encodes and publishes; the encoded buffer moves into the sample (one allocation,
     /// no copy).
     pub async fn put<M: Message>(&mut self, msg: &M) -> anyhow::Result<()> {
-        self.inner
-            .put(msg.encode_to_vec())
-            .await
-            .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", self.inner.key_expr()))
+        self.inner.put(msg.encode_to_vec()).await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", self.inner.key_expr()))
     }
 
     pub fn key(&self) -> &str {
@@ -79,8 +76,7 @@ impl Pub {
 pub async fn subscribe(
     session: &Session,
     key: String,
-) -> anyhow::Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>>
-{
+) -> anyhow::Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>> {
     session
         .declare_subscriber(key.clone())
         .with(zenoh::handlers::FifoChannel::new(16384))
@@ -97,11 +93,7 @@ pub async fn declare_alive(
     instance: &str,
 ) -> anyhow::Result<zenoh::liveliness::LivelinessToken> {
     let key = keys.alive(stage, instance);
-    session
-        .liveliness()
-        .declare_token(key.clone())
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring liveliness token {key}: {e}"))
+    session.liveliness().declare_token(key.clone()).await.map_err(|e| anyhow::anyhow!("declaring liveliness token {key}: {e}"))
 }
 
 /// Waits until Ctrl-C / SIGTERM and cancels the token: how every `main` shuts down.

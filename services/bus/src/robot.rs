@@ -34,18 +34,14 @@ impl RobotArgs {
         let robot = match (&self.robot, &self.urdf) {
             (Some(spec), None) => Robot::load(spec).map_err(|e| anyhow::anyhow!("{e}"))?,
             (None, Some(urdf)) => {
-                let tool = self
-                    .tool_frame
-                    .as_deref()
-                    .ok_or_else(|| anyhow::anyhow!("--urdf needs --tool-frame NAME"))?;
+                let tool = self.tool_frame.as_deref().ok_or_else(|| anyhow::anyhow!("--urdf needs --tool-frame NAME"))?;
                 Robot::from_urdf(urdf, tool).map_err(|e| anyhow::anyhow!("{e}"))?
             }
             (Some(spec), Some(urdf)) => {
                 let mut robot = Robot::load(spec).map_err(|e| anyhow::anyhow!("{e}"))?;
                 let tool = self.tool_frame.clone().unwrap_or_else(|| robot.config.tool_frame.clone());
                 // The preset's parameters on another URDF of the same joint count.
-                robot.urdf_xml = std::fs::read_to_string(urdf)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", urdf.display()))?;
+                robot.urdf_xml = std::fs::read_to_string(urdf).map_err(|e| anyhow::anyhow!("{}: {e}", urdf.display()))?;
                 robot.config.tool_frame = tool;
                 robot.rebuild_model().map_err(|e| anyhow::anyhow!("{e}"))?;
                 robot
@@ -56,8 +52,7 @@ impl RobotArgs {
         // Last: the params' inertial parameters replace the rebuilt model's.
         if let Some(path) = &self.params {
             let params = wrenchflow_core::identify::Params::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
-            wrenchflow_core::identify::apply(&mut robot, &params)
-                .map_err(|e| anyhow::anyhow!("--params {}: {e}", path.display()))?;
+            wrenchflow_core::identify::apply(&mut robot, &params).map_err(|e| anyhow::anyhow!("--params {}: {e}", path.display()))?;
         }
         Ok(robot)
     }

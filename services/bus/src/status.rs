@@ -66,12 +66,7 @@ pub struct StatusHandle {
 
 impl StatusHandle {
     pub fn new(robot: &str, stage: &str, instance: &str) -> Self {
-        StatusHandle {
-            robot: robot.into(),
-            stage: stage.into(),
-            instance: instance.into(),
-            inner: Arc::new(Mutex::new(Inner::default())),
-        }
+        StatusHandle { robot: robot.into(), stage: stage.into(), instance: instance.into(), inner: Arc::new(Mutex::new(Inner::default())) }
     }
 
     fn with<R>(&self, f: impl FnOnce(&mut Inner) -> R) -> R {
@@ -141,11 +136,7 @@ impl StatusHandle {
             time_ns: now_ns(),
             samples_in: i.samples_in,
             samples_out: i.samples_out,
-            rejects: i
-                .rejects
-                .iter()
-                .map(|(c, n)| RejectCount { cause: c.clone(), count: *n })
-                .collect(),
+            rejects: i.rejects.iter().map(|(c, n)| RejectCount { cause: c.clone(), count: *n }).collect(),
             last_error: i.last_error.clone(),
             step_cost_mean_us: if i.cost_n > 0 { i.cost_sum_us / i.cost_n as f64 } else { 0.0 },
             step_cost_max_us: i.cost_max_us,
@@ -173,10 +164,8 @@ impl StatusReporter {
         period: Duration,
         shutdown: CancellationToken,
     ) -> anyhow::Result<tokio::task::JoinHandle<()>> {
-        let queryable = session
-            .declare_queryable(key.clone())
-            .await
-            .map_err(|e| anyhow::anyhow!("declaring status queryable {key}: {e}"))?;
+        let queryable =
+            session.declare_queryable(key.clone()).await.map_err(|e| anyhow::anyhow!("declaring status queryable {key}: {e}"))?;
         let publisher = session
             .declare_publisher(key.clone())
             .congestion_control(zenoh::qos::CongestionControl::Drop)

@@ -31,7 +31,10 @@ pub async fn request(session: &Session, robot: &str, id: &str, timeout: Duration
             };
         }
         if Instant::now() + Duration::from_millis(50) >= deadline {
-            return Err(format!("no wrench mapper answered on {key} within {:.1} s (is the graph of robot {robot:?} running?)", timeout.as_secs_f64()));
+            return Err(format!(
+                "no wrench mapper answered on {key} within {:.1} s (is the graph of robot {robot:?} running?)",
+                timeout.as_secs_f64()
+            ));
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }

@@ -24,9 +24,8 @@ async fn status_answers_a_query_with_the_live_counters() {
     let handle = StatusHandle::new("qr", "estimator", "a");
     let shutdown = CancellationToken::new();
     // A long period: the answer must come from the query, not from a periodic put.
-    let task = StatusReporter::spawn(&stage_session, key.clone(), handle.clone(), Duration::from_secs(3600), shutdown.clone())
-        .await
-        .unwrap();
+    let task =
+        StatusReporter::spawn(&stage_session, key.clone(), handle.clone(), Duration::from_secs(3600), shutdown.clone()).await.unwrap();
     for _ in 0..5 {
         handle.sample_in();
     }

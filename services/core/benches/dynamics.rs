@@ -19,9 +19,7 @@ impl States {
     fn new(model: &Model) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(42);
         let n = model.nv;
-        let mut gen = |lo: f64, hi: f64| -> Vec<Vec<f64>> {
-            (0..64).map(|_| (0..n).map(|_| rng.gen_range(lo..hi)).collect()).collect()
-        };
+        let mut gen = |lo: f64, hi: f64| -> Vec<Vec<f64>> { (0..64).map(|_| (0..n).map(|_| rng.gen_range(lo..hi)).collect()).collect() };
         States { q: gen(-3.0, 3.0), qd: gen(-2.0, 2.0), qdd: gen(-5.0, 5.0), k: 0 }
     }
     fn next(&mut self) -> usize {

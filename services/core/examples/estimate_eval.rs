@@ -47,8 +47,8 @@ fn main() -> Result<(), String> {
     let (urdf, tool, algo, input) = (&pos[0], &pos[1], &pos[2], PathBuf::from(&pos[3]));
     // A `.urdf` path: the rigid body alone (`--urdf P --tool-frame F`); else a preset or
     // robot TOML with its friction (`--robot R`, TOOL_FRAME ignored).
-    let robot = if urdf.ends_with(".urdf") { Robot::from_urdf(urdf.as_ref(), tool) } else { Robot::load(urdf) }
-        .map_err(|e| e.to_string())?;
+    let robot =
+        if urdf.ends_with(".urdf") { Robot::from_urdf(urdf.as_ref(), tool) } else { Robot::load(urdf) }.map_err(|e| e.to_string())?;
     let mut robot = robot;
     if let Some(p) = &params_file {
         let params = wrenchflow_core::identify::params::Params::load(p)?;
@@ -63,7 +63,8 @@ fn main() -> Result<(), String> {
     if let Some(free) = &calibrate_from {
         let open = |p: &std::path::Path| -> Result<_, String> {
             let src = ReplaySource::open(p, ropts.clone()).map_err(|e| e.to_string())?;
-            let stage = wrenchflow_core::dynamics::ModelStage::new(Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(rate))?;
+            let stage =
+                wrenchflow_core::dynamics::ModelStage::new(Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(rate))?;
             Ok((stage, Box::new(src) as Box<dyn DriveSource>))
         };
         let opts = kalman_calibration::CalibrateOptions::for_rate(rate);

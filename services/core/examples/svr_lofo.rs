@@ -58,7 +58,15 @@ fn main() -> Result<(), String> {
         let (model, _) = svr_train::train(&train, &[], &opts, &mut |_, _| {})?;
         let secs = t0.elapsed().as_secs_f64();
         let est = SvrEstimator::from_model(n, &model)?;
-        let mut p = Pipeline::new("lofo", Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(1000.0), Box::new(est), "svr", DampingConfig::default(), CollisionRule::default())?;
+        let mut p = Pipeline::new(
+            "lofo",
+            Box::new(RigidBodyDynamics::new(&robot)),
+            ModelStageConfig::for_rate(1000.0),
+            Box::new(est),
+            "svr",
+            DampingConfig::default(),
+            CollisionRule::default(),
+        )?;
         let (rows, rejected) = p.run(&mut open(held)?)?;
         if !rejected.is_empty() {
             return Err(format!("{held}: {} rejected: {}", rejected.len(), rejected[0]));
@@ -71,7 +79,12 @@ fn main() -> Result<(), String> {
             let est: Vec<f64> = rows.iter().map(|r| r.tau_ext[j]).collect();
             let m = wrenchflow_core::eval::metrics::compute(truth, &est);
             let r = m.r.unwrap_or(f64::NAN);
-            let mark = if carries_load(truth) { loaded.push(r); "*" } else { " " };
+            let mark = if carries_load(truth) {
+                loaded.push(r);
+                "*"
+            } else {
+                " "
+            };
             print!(" j{}{mark} R {r:>6.3} RMSE {:>6.3} |", j + 1, m.rmse);
         }
         let mean_r = if loaded.is_empty() { f64::NAN } else { loaded.iter().sum::<f64>() / loaded.len() as f64 };

@@ -21,10 +21,7 @@ impl LowPass2 {
     /// `cutoff_hz` must be below the Nyquist frequency of `sample_hz`.
     pub fn butterworth(channels: usize, cutoff_hz: f64, sample_hz: f64) -> Result<Self, String> {
         if !(cutoff_hz > 0.0 && sample_hz > 0.0 && cutoff_hz < 0.5 * sample_hz) {
-            return Err(format!(
-                "low-pass cutoff {cutoff_hz} Hz must be in (0, {}) for a {sample_hz} Hz stream",
-                0.5 * sample_hz
-            ));
+            return Err(format!("low-pass cutoff {cutoff_hz} Hz must be in (0, {}) for a {sample_hz} Hz stream", 0.5 * sample_hz));
         }
         let k = (PI * cutoff_hz / sample_hz).tan();
         let norm = 1.0 / (1.0 + SQRT_2 * k + k * k);
@@ -57,9 +54,7 @@ impl LowPass2 {
             self.reset_to(x);
         }
         for i in 0..x.len().min(y.len()).min(self.x1.len()) {
-            let out = self.b[0] * x[i] + self.b[1] * self.x1[i] + self.b[2] * self.x2[i]
-                - self.a[0] * self.y1[i]
-                - self.a[1] * self.y2[i];
+            let out = self.b[0] * x[i] + self.b[1] * self.x1[i] + self.b[2] * self.x2[i] - self.a[0] * self.y1[i] - self.a[1] * self.y2[i];
             self.x2[i] = self.x1[i];
             self.x1[i] = x[i];
             self.y2[i] = self.y1[i];
@@ -111,7 +106,13 @@ pub struct NoiseScale {
 
 impl NoiseScale {
     pub fn new(channels: usize, window_s: f64, clip: f64, min_samples: u32) -> Self {
-        NoiseScale { var: vec![0.0; channels], count: vec![0; channels], window_s: window_s.max(f64::MIN_POSITIVE), clip, min_samples: min_samples.max(1) }
+        NoiseScale {
+            var: vec![0.0; channels],
+            count: vec![0; channels],
+            window_s: window_s.max(f64::MIN_POSITIVE),
+            clip,
+            min_samples: min_samples.max(1),
+        }
     }
 
     /// Adds one sample `x` of channel `i`, `dt` s after the previous one.

@@ -2,23 +2,23 @@
 //! drive sources and the algorithm step functions. Nothing here touches Zenoh, so every
 //! piece is testable and benchmarkable in one process (../shared/DESIGN.md, principle 1).
 
-pub mod keys;
-pub mod msg;
-pub mod time;
-pub mod drive;
-pub mod filter;
-pub mod dynamics;
-pub mod seq;
-pub mod model;
-pub mod model_csv;
-pub mod sim;
-pub mod estimator;
-pub mod mapping;
-pub mod safety;
-pub mod recording;
 pub mod control;
-pub mod pipeline;
+pub mod drive;
+pub mod dynamics;
+pub mod estimator;
 pub mod eval;
+pub mod filter;
 pub mod identify;
+pub mod keys;
 pub mod learn;
 pub mod linalg;
+pub mod mapping;
+pub mod model;
+pub mod model_csv;
+pub mod msg;
+pub mod pipeline;
+pub mod recording;
+pub mod safety;
+pub mod seq;
+pub mod sim;
+pub mod time;

@@ -148,11 +148,8 @@ fn map_tau(jacobian: &[f64], tau_ext: &[f64], config: &DampingConfig, prior: Opt
             sigma_min,
         };
     }
-    let lambda2 = if sigma_min < config.epsilon {
-        (1.0 - (sigma_min / config.epsilon).powi(2)) * config.lambda_max * config.lambda_max
-    } else {
-        0.0
-    };
+    let lambda2 =
+        if sigma_min < config.epsilon { (1.0 - (sigma_min / config.epsilon).powi(2)) * config.lambda_max * config.lambda_max } else { 0.0 };
     // f = U diag(1/(σ²+λ²)) Uᵀ (J τ)
     let ut_b = eig.eigenvectors.transpose() * jt;
     let mut scaled = Vector6::zeros();
@@ -257,11 +254,7 @@ mod tests {
 /// Builds the Wrench sample of an ExternalTorque: the mapped wrench, or the estimator's
 /// own when it estimates one directly (then τ_ext = Jᵀf is kept as the estimator gave it).
 /// Shared by the wrench-mapper service and the offline pipeline.
-pub fn wrench_sample(
-    ext: &crate::msg::ExternalTorque,
-    active: bool,
-    config: &DampingConfig,
-) -> Result<crate::msg::Wrench, String> {
+pub fn wrench_sample(ext: &crate::msg::ExternalTorque, active: bool, config: &DampingConfig) -> Result<crate::msg::Wrench, String> {
     wrench_sample_with(ext, active, config, None)
 }
 

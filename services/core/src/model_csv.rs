@@ -49,10 +49,11 @@ pub fn run_model_csv(robot: &Robot, input: &Path, output: &Path) -> Result<usize
     for fam in ["q", "qd", "qdd"] {
         for i in 1..=n {
             let name = format!("{fam}_{i}");
-            let idx = headers
-                .iter()
-                .position(|h| h == name)
-                .ok_or_else(|| CsvError::MissingColumn { file: in_name.clone(), column: name.clone(), n })?;
+            let idx = headers.iter().position(|h| h == name).ok_or_else(|| CsvError::MissingColumn {
+                file: in_name.clone(),
+                column: name.clone(),
+                n,
+            })?;
             cols.push(idx);
             names.push(name);
         }

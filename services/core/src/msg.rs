@@ -8,8 +8,7 @@ pub use generated::*;
 
 /// The encoded `FileDescriptorSet` of the schema, embedded in MCAP recordings so any
 /// protobuf reader can decode the channels without this crate.
-pub const FILE_DESCRIPTOR_SET: &[u8] =
-    include_bytes!(concat!(env!("OUT_DIR"), "/wrenchflow_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/wrenchflow_descriptor.bin"));
 
 /// Fully-qualified protobuf name of a message, as MCAP schemas and Foxglove expect it.
 pub trait MessageName {
@@ -38,12 +37,7 @@ impl Header {
 
     /// Appends this stage's hop to the trace.
     pub fn push_stamp(&mut self, stage: &str, instance: &str, received_ns: u64, sent_ns: u64) {
-        self.trace.push(Stamp {
-            stage: stage.to_string(),
-            instance: instance.to_string(),
-            received_ns,
-            sent_ns,
-        });
+        self.trace.push(Stamp { stage: stage.to_string(), instance: instance.to_string(), received_ns, sent_ns });
     }
 }
 

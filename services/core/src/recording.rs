@@ -190,17 +190,10 @@ impl Recorder {
         let state = self.channels.get_mut(topic).expect("channel_for registered the topic");
         let sequence = state.sequence;
         state.sequence = state.sequence.wrapping_add(1);
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence,
-            log_time: log_time_ns,
-            publish_time: publish_time_ns,
-        };
+        let header = mcap::records::MessageHeader { channel_id, sequence, log_time: log_time_ns, publish_time: publish_time_ns };
         let path = &self.path;
         let writer = self.writer.as_mut().ok_or_else(|| RecordingError::Finished { path: path.clone() })?;
-        writer
-            .write_to_known_channel(&header, payload)
-            .map_err(|source| RecordingError::Mcap { path: path.clone(), source })?;
+        writer.write_to_known_channel(&header, payload).map_err(|source| RecordingError::Mcap { path: path.clone(), source })?;
         self.chunk_opened.get_or_insert_with(Instant::now);
         self.chunk_bytes += MESSAGE_RECORD_OVERHEAD + payload.len() as u64;
         *self.stats.messages_per_topic.entry(topic.to_string()).or_insert(0) += 1;
@@ -279,10 +272,7 @@ impl Recorder {
         let mut sink = writer.into_inner();
         sink.flush().map_err(|source| RecordingError::Io { path: path.clone(), source })?;
         // The end of a recording is rare and worth a full sync, whatever the options say.
-        sink.file
-            .get_ref()
-            .sync_all()
-            .map_err(|source| RecordingError::Io { path: path.clone(), source })
+        sink.file.get_ref().sync_all().map_err(|source| RecordingError::Io { path: path.clone(), source })
     }
 
     fn channel_for(&mut self, topic: &str, schema_name: &str) -> Result<u16, RecordingError> {
@@ -320,10 +310,7 @@ impl Recorder {
             .map_err(|source| RecordingError::Mcap { path: path.clone(), source })?;
         self.chunk_bytes += topic.len() as u64 + 32;
         self.chunk_opened.get_or_insert_with(Instant::now);
-        self.channels.insert(
-            topic.to_string(),
-            ChannelState { id, schema_name: schema_name.to_string(), sequence: 0 },
-        );
+        self.channels.insert(topic.to_string(), ChannelState { id, schema_name: schema_name.to_string(), sequence: 0 });
         Ok(id)
     }
 }
@@ -427,10 +414,7 @@ struct Decls {
 }
 
 /// As [`read_messages`], from bytes in memory; `name` is used in messages.
-pub fn read_messages_from_slice(
-    name: &str,
-    bytes: &[u8],
-) -> Result<(Vec<RecordedMessage>, ReadReport), RecordingError> {
+pub fn read_messages_from_slice(name: &str, bytes: &[u8]) -> Result<(Vec<RecordedMessage>, ReadReport), RecordingError> {
     if bytes.len() < mcap::MAGIC.len() || &bytes[..mcap::MAGIC.len()] != mcap::MAGIC {
         return Err(RecordingError::NotMcap { path: name.to_string() });
     }
@@ -457,7 +441,11 @@ pub fn read_messages_from_slice(
         let len = u64::from_le_bytes(rest[1..9].try_into().expect("8 bytes"));
         if len > (rest.len() - 9) as u64 {
             report.truncated = true;
-            stop(&mut report, pos, format!("record 0x{opcode:02x} at byte {pos} is cut short ({len} bytes declared, {} present)", rest.len() - 9));
+            stop(
+                &mut report,
+                pos,
+                format!("record 0x{opcode:02x} at byte {pos} is cut short ({len} bytes declared, {} present)", rest.len() - 9),
+            );
             break;
         }
         let body = &rest[9..9 + len as usize];
@@ -529,8 +517,7 @@ fn declare(decls: &mut Decls, record: Record<'_>) {
             decls.schemas.insert(header.id, (header.name, header.encoding, data.len()));
         }
         Record::Channel(c) => {
-            let (schema_name, schema_encoding, schema_data_len) =
-                decls.schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            let (schema_name, schema_encoding, schema_data_len) = decls.schemas.get(&c.schema_id).cloned().unwrap_or_default();
             decls.channels.insert(
                 c.id,
                 ChannelInfo {
@@ -547,12 +534,7 @@ fn declare(decls: &mut Decls, record: Record<'_>) {
     }
 }
 
-fn message(
-    name: &str,
-    decls: &Decls,
-    h: mcap::records::MessageHeader,
-    payload: Vec<u8>,
-) -> Result<RecordedMessage, RecordingError> {
+fn message(name: &str, decls: &Decls, h: mcap::records::MessageHeader, payload: Vec<u8>) -> Result<RecordedMessage, RecordingError> {
     let channel = decls.channels.get(&h.channel_id).ok_or_else(|| {
         RecordingError::Schema(format!(
             "{name}: message (sequence {}, log time {}) on channel {} that the file never declares",

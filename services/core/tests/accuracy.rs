@@ -179,7 +179,8 @@ fn the_textbook_observer_is_far_noisier() {
     // Gain 50/s on the raw finite-difference q̇, no filter, no switch: the velocity noise
     // dominates (the "2–4 N |F| RMSE"). The defaults must do much better.
     let input = fixture("ur5_free_motion_excerpt.csv");
-    let textbook = EstimatorParams { gain: vec![50.0], momentum_cutoff_hz: None, switch_sigma: f64::INFINITY, ..EstimatorParams::for_rate(1000.0) };
+    let textbook =
+        EstimatorParams { gain: vec![50.0], momentum_cutoff_hz: None, switch_sigma: f64::INFINITY, ..EstimatorParams::for_rate(1000.0) };
     let opts = EvalOptions { from: Some(4.0 + STARTUP), ..EvalOptions::default() };
     let rows = estimate("ur5", &input, "momentum", Some(textbook));
     let f_textbook = rmse(&evaluate("ur5", &input, &rows, &opts), "|F|");

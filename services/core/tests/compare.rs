@@ -58,7 +58,8 @@ fn run_pipeline(robot: &Robot, input: &Path, name: &str) -> Result<EstimatorRun,
 #[test]
 fn a_row_per_estimator_with_the_numbers_of_eval() {
     let robot = panda();
-    let inputs = vec![Path::new(FIXTURES).join("panda_constant_wrench_excerpt.csv"), Path::new(FIXTURES).join("panda_collision_pulse_excerpt.csv")];
+    let inputs =
+        vec![Path::new(FIXTURES).join("panda_constant_wrench_excerpt.csv"), Path::new(FIXTURES).join("panda_collision_pulse_excerpt.csv")];
     let mut names = file_free_algorithms();
     assert!(names.contains(&"direct".to_string()) && names.contains(&"momentum".to_string()));
     names.push("no_such_estimator".into());
@@ -150,7 +151,13 @@ fn response_time_and_window_variances_of_a_synthetic_step() {
         .iter()
         .enumerate()
         .map(|(k, &tk)| {
-            let (since, from, to) = if tk >= 2.0 - 1e-9 { (tk - 2.0, 20.0, 0.0) } else if tk >= 1.0 - 1e-9 { (tk - 1.0, 0.0, 20.0) } else { (f64::INFINITY, 0.0, 0.0) };
+            let (since, from, to) = if tk >= 2.0 - 1e-9 {
+                (tk - 2.0, 20.0, 0.0)
+            } else if tk >= 1.0 - 1e-9 {
+                (tk - 1.0, 0.0, 20.0)
+            } else {
+                (f64::INFINITY, 0.0, 0.0)
+            };
             let mut fx = to + (from - to) * (-since / tau).exp();
             if since >= 0.15 && since.is_finite() {
                 fx += if k % 2 == 0 { 0.1 } else { -0.1 };

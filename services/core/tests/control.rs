@@ -10,7 +10,6 @@
 //! Table 7 where the reference is a real F/T sensor.
 #![allow(clippy::approx_constant)] // the scenarios' home pose is written as ±1.5708
 
-
 use nalgebra::Vector3;
 use wrenchflow_core::control::{ControlInput, ControllerConfig, HybridController, Outcome, Phase};
 use wrenchflow_core::drive::{DriveSample, DriveSource};
@@ -195,8 +194,21 @@ fn closed_loop_holds_40_n_along_the_grinding_path() {
          at the turns MAE {:.2} RMSE {:.2} max {:.2}; first 10 s RMSE {:.2}, last 10 s RMSE {:.2}; \
          commanded stroke {:.3} m, peak speed {:.3} m/s; true tool travel {:.4}..{:.4} m, lateral {:.2} mm; \
          peak true force {:.1} N",
-        all.mae, all.rmse, all.max_abs, all.est_mae, turns.mae, turns.rmse, turns.max_abs, first.rmse, last.rmse,
-        s_max, v_max, run.travel.0, run.travel.1, run.lateral * 1e3, run.max_true_force
+        all.mae,
+        all.rmse,
+        all.max_abs,
+        all.est_mae,
+        turns.mae,
+        turns.rmse,
+        turns.max_abs,
+        first.rmse,
+        last.rmse,
+        s_max,
+        v_max,
+        run.travel.0,
+        run.travel.1,
+        run.lateral * 1e3,
+        run.max_true_force
     );
     // The tool really slides the stroke (the drive lags and friction deflects it a bit).
     assert!(run.travel.0 > -0.01 && (run.travel.1 - 0.2).abs() < 0.01, "travel {:?}", run.travel);
@@ -218,7 +230,13 @@ fn closed_loop_tracks_20_and_30_n() {
         let run = run_loop(sp, 15.0, 2.0e4, 1.0, |_| {});
         assert!(!run.trace.is_empty(), "{sp} N: never reached the path phase: {:?}", run.phases);
         let s = stats(&run.trace, sp);
-        println!("{sp} N, {:.1} s path: MAE {:.2} N, RMSE {:.2} N, max |e| {:.2} N", run.trace.len() as f64 / 1000.0, s.mae, s.rmse, s.max_abs);
+        println!(
+            "{sp} N, {:.1} s path: MAE {:.2} N, RMSE {:.2} N, max |e| {:.2} N",
+            run.trace.len() as f64 / 1000.0,
+            s.mae,
+            s.rmse,
+            s.max_abs
+        );
         assert!(s.mae <= 3.0 && s.rmse <= 4.0, "{sp} N: MAE {:.2}, RMSE {:.2}", s.mae, s.rmse);
     }
 }
@@ -276,7 +294,14 @@ fn closed_loop_holds_40_n_on_a_radial_stroke() {
     println!(
         "40 N radial stroke, {:.1} s path: MAE {:.2} N, RMSE {:.2} N, max |e| {:.2} N (estimate vs set-point MAE {:.2} N); \
          travel {:.4}..{:.4} m, lateral {:.2} mm",
-        run.trace.len() as f64 / 1000.0, s.mae, s.rmse, s.max_abs, s.est_mae, run.travel.0, run.travel.1, run.lateral * 1e3
+        run.trace.len() as f64 / 1000.0,
+        s.mae,
+        s.rmse,
+        s.max_abs,
+        s.est_mae,
+        run.travel.0,
+        run.travel.1,
+        run.lateral * 1e3
     );
     assert!(s.mae <= 3.0 && s.rmse <= 4.0, "MAE {:.2}, RMSE {:.2}", s.mae, s.rmse);
     assert!(s.max_abs <= 12.0 && run.max_true_force < 60.0);

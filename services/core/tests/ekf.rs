@@ -6,7 +6,6 @@
 //! The simulated arm's model mismatch is switched off (the UR5 preset then is the true
 //! model, as for the public MuJoCo sets); sensor noise and quantisation stay on.
 
-
 use wrenchflow_core::drive::{DriveSample, DriveSource};
 use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
 use wrenchflow_core::estimator::{self, ekf::EkfNoise, Ekf, Estimator, EstimatorInput, EstimatorOutput, EstimatorParams};

@@ -123,7 +123,8 @@ fn vendor_misses_the_ft_sensor_by_8_newton() {
     // |F| RMSE of 8.0 N on the F/T file (both tared over the first 20 samples)."
     let input = fixture("ur5_standstill_forcesensor_fx.csv");
     let rec = Table::read(&input, |n| n == "t" || n.starts_with("vendor_")).unwrap();
-    let (t, vx, vy, vz) = (rec.col("t").unwrap(), rec.col("vendor_fx").unwrap(), rec.col("vendor_fy").unwrap(), rec.col("vendor_fz").unwrap());
+    let (t, vx, vy, vz) =
+        (rec.col("t").unwrap(), rec.col("vendor_fx").unwrap(), rec.col("vendor_fy").unwrap(), rec.col("vendor_fz").unwrap());
     // Our "estimate" is the vendor's numbers, so both rows of the report must agree.
     let dir = scratch("ur5");
     let est = dir.join("est.csv");
@@ -228,11 +229,10 @@ fn events_from_contact_flags_and_merging() {
     let t: Vec<f64> = (0..10).map(|k| k as f64).collect();
     let on = [false, true, true, false, true, false, false, true, true, true];
     let ev = events::events_from_flags(&t, |k| on[k]);
-    assert_eq!(ev, vec![
-        events::Event { onset: 1.0, end: 3.0 },
-        events::Event { onset: 4.0, end: 5.0 },
-        events::Event { onset: 7.0, end: 9.0 }
-    ]);
+    assert_eq!(
+        ev,
+        vec![events::Event { onset: 1.0, end: 3.0 }, events::Event { onset: 4.0, end: 5.0 }, events::Event { onset: 7.0, end: 9.0 }]
+    );
     let merged = events::merge_close(ev, 1.5);
     assert_eq!(merged, vec![events::Event { onset: 1.0, end: 5.0 }, events::Event { onset: 7.0, end: 9.0 }]);
 }
@@ -305,7 +305,7 @@ fn sim_step_response_variance_and_detection() {
     assert_eq!((report.rows.moving, report.rows.standing), (Some(1000), Some(1000)));
     let moving = report.table("estimate", Segment::Moving).unwrap().get("fx").unwrap();
     assert_eq!(moving.rmse, 0.0); // nothing happens while moving
-    // tau_ext_1 = fx/2 on both sides: half the error.
+                                  // tau_ext_1 = fx/2 on both sides: half the error.
     let (fx, t1) = (all.get("fx").unwrap(), all.get("tau_ext_1").unwrap());
     assert!(close(t1.rmse, fx.rmse / 2.0, 1e-9));
 }

@@ -106,12 +106,10 @@ fn save_load_round_trip_is_exact() {
     let imported = GbtModel::load(&fixture("xgboost_2x4.json")).unwrap();
     let dir = std::env::temp_dir().join(format!("wf_gbt_rt_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    for (k, m) in [
-        GbtModel { n_inputs: 4, outputs: vec![e.clone(), e], target: Target::Residual, meta: serde_json::json!({"k": 1}) },
-        imported,
-    ]
-    .into_iter()
-    .enumerate()
+    for (k, m) in
+        [GbtModel { n_inputs: 4, outputs: vec![e.clone(), e], target: Target::Residual, meta: serde_json::json!({"k": 1}) }, imported]
+            .into_iter()
+            .enumerate()
     {
         let p = dir.join(format!("m{k}.json"));
         m.save(&p).unwrap();
@@ -128,7 +126,10 @@ fn broken_models_name_the_file_and_field() {
         (good.replacen("\"left_children\":[1,", "\"left_children\":[0,", 1), "trees[0].left[0] = 0"),
         (good.replacen("\"reg:squarederror\"", "\"binary:logistic\"", 1), "learner.objective.name"),
         (good.replacen("\"split_indices\":[0,", "\"split_indices\":[9,", 1), "trees[0].split_feature[0] = 9"),
-        (good.replacen("\"num_feature\":\"4\",\"num_target\"", "\"num_feature\":\"x\",\"num_target\"", 1), "learner_model_param.num_feature"),
+        (
+            good.replacen("\"num_feature\":\"4\",\"num_target\"", "\"num_feature\":\"x\",\"num_target\"", 1),
+            "learner_model_param.num_feature",
+        ),
         (good[..good.len() / 2].to_string(), "not JSON"),
     ];
     for (text, want) in cases {

@@ -48,7 +48,14 @@ fn simulate(truth: &Robot, noise_a: f64, seed: u64) -> Recording {
 fn truth_robot() -> Robot {
     let mut r = Robot::load("ur5").unwrap();
     let gains = [9.0, 10.5, 11.0, 9.5, 12.0, 11.0];
-    let fr = [(3.0, 3.5, 4.0, 3.0), (5.0, 4.0, 6.0, 7.0), (3.0, 2.5, 2.0, 3.0), (1.5, 1.2, 1.0, 0.8), (1.0, 1.4, 0.6, 0.9), (0.8, 0.6, 0.5, 0.4)];
+    let fr = [
+        (3.0, 3.5, 4.0, 3.0),
+        (5.0, 4.0, 6.0, 7.0),
+        (3.0, 2.5, 2.0, 3.0),
+        (1.5, 1.2, 1.0, 0.8),
+        (1.0, 1.4, 0.6, 0.9),
+        (0.8, 0.6, 0.5, 0.4),
+    ];
     for (j, jp) in r.config.joints.iter_mut().enumerate() {
         jp.drive_gain = gains[j];
         let (cp, cn, vp, vn) = fr[j];
@@ -91,7 +98,12 @@ fn recovers_simulated_gains_friction_and_payload() {
         let rel = (got.drive_gain - want.drive_gain).abs() / want.drive_gain;
         assert!(rel < 0.01, "joint {} gain {} vs {}", j + 1, got.drive_gain, want.drive_gain);
         let (g, w) = (&got.friction, &want.friction);
-        for (name, a, b) in [("Fc+", g.coulomb_pos, w.coulomb_pos), ("Fc-", g.coulomb_neg, w.coulomb_neg), ("Fv+", g.viscous_pos, w.viscous_pos), ("Fv-", g.viscous_neg, w.viscous_neg)] {
+        for (name, a, b) in [
+            ("Fc+", g.coulomb_pos, w.coulomb_pos),
+            ("Fc-", g.coulomb_neg, w.coulomb_neg),
+            ("Fv+", g.viscous_pos, w.viscous_pos),
+            ("Fv-", g.viscous_neg, w.viscous_neg),
+        ] {
             assert!((a - b).abs() < 0.1 + 0.05 * b, "joint {} {name} {a} vs {b}", j + 1);
         }
     }
@@ -316,7 +328,10 @@ fn shipped_ur5_params_are_physically_consistent_with_m_positive_definite() {
     }
     identify::apply(&mut robot, &params).unwrap();
     let mut rows = Vec::new();
-    for f in [fixture("ur5_ntnu_movement_no8_excerpt.csv"), PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/eval/ur5_standstill_forcesensor_fx.csv")] {
+    for f in [
+        fixture("ur5_ntnu_movement_no8_excerpt.csv"),
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/eval/ur5_standstill_forcesensor_fx.csv"),
+    ] {
         let rec = Recording::from_csv(&f, 6).unwrap();
         assert!(rec.q.len() >= 6 * 1000, "{}: {} rows", f.display(), rec.q.len() / 6);
         rows.extend(rec.q.chunks(6).map(|c| c.to_vec()));
@@ -327,7 +342,8 @@ fn shipped_ur5_params_are_physically_consistent_with_m_positive_definite() {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ur5-ntnu"));
     if let Ok(dir) = std::fs::read_dir(&data_dir) {
-        let mut files: Vec<PathBuf> = dir.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "csv")).collect();
+        let mut files: Vec<PathBuf> =
+            dir.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "csv")).collect();
         files.sort();
         for f in &files {
             let rec = Recording::from_csv(f, 6).unwrap();

@@ -103,7 +103,8 @@ fn rms(rows: &[(f64, [f64; 6], [f64; 6])], from: f64, to: f64, axes: std::ops::R
 fn settle_90(rows: &[(f64, [f64; 6], [f64; 6])]) -> f64 {
     let step = (WRENCH[0].powi(2) + WRENCH[1].powi(2) + WRENCH[2].powi(2)).sqrt();
     let err = |r: &(f64, [f64; 6], [f64; 6])| ((0..3).map(|a| (r.1[a] - r.2[a]).powi(2)).sum::<f64>()).sqrt();
-    let last_bad = rows.iter().filter(|r| r.0 >= STEP_AT && r.0 < STEP_AT + 1.0 && err(r) > 0.1 * step).map(|r| r.0).fold(STEP_AT, f64::max);
+    let last_bad =
+        rows.iter().filter(|r| r.0 >= STEP_AT && r.0 < STEP_AT + 1.0 && err(r) > 0.1 * step).map(|r| r.0).fold(STEP_AT, f64::max);
     last_bad - STEP_AT
 }
 

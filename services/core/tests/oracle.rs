@@ -500,9 +500,7 @@ fn urdf_errors_name_what_and_where() {
     assert!(e.contains("l2") && e.contains("negative"), "{e}");
 
     // Unsupported joint type on the chain.
-    let e = Model::from_urdf_str(&two_link("2", "").replace("type=\"continuous\"", "type=\"floating\""), "tip")
-        .unwrap_err()
-        .to_string();
+    let e = Model::from_urdf_str(&two_link("2", "").replace("type=\"continuous\"", "type=\"floating\""), "tip").unwrap_err().to_string();
     assert!(e.contains("j1") && e.contains("not supported"), "{e}");
     // Zero axis.
     let e = Model::from_urdf_str(&two_link("2", "").replace("0 0 2", "0 0 0"), "tip").unwrap_err().to_string();
@@ -512,7 +510,8 @@ fn urdf_errors_name_what_and_where() {
     let e = Model::from_urdf_str(&two_link("2", twice), "tip").unwrap_err().to_string();
     assert!(e.contains("l2") && e.contains("two parent joints"), "{e}");
     // A massive link not connected to the tree.
-    let island = r#"<link name="island"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>"#;
+    let island =
+        r#"<link name="island"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>"#;
     let e = Model::from_urdf_str(&two_link("2", island), "tip").unwrap_err().to_string();
     assert!(e.contains("island"), "{e}");
     // Tool fixed to the base: no moving joint.
@@ -569,9 +568,8 @@ tool_frame = "tool0"
     let e = Robot::from_toml_str(&format!("{base}[[joints]]\ndrive_gain = 1.0\n"), "short.toml", None).unwrap_err().to_string();
     assert!(e.contains("short.toml") && e.contains("joints") && e.contains("6"), "{e}");
 
-    let joints: String = (0..6)
-        .map(|i| if i == 2 { "[[joints]]\ndrive_gain = 0.0\n".to_string() } else { "[[joints]]\n".to_string() })
-        .collect();
+    let joints: String =
+        (0..6).map(|i| if i == 2 { "[[joints]]\ndrive_gain = 0.0\n".to_string() } else { "[[joints]]\n".to_string() }).collect();
     let e = Robot::from_toml_str(&format!("{base}{joints}"), "gain.toml", None).unwrap_err().to_string();
     assert!(e.contains("gain.toml") && e.contains("joints[2].drive_gain"), "{e}");
 
@@ -581,9 +579,8 @@ tool_frame = "tool0"
     let e = Robot::from_toml_str(&format!("{base}{joints}"), "fric.toml", None).unwrap_err().to_string();
     assert!(e.contains("fric.toml") && e.contains("joints[4].friction") && e.contains("viscous_neg"), "{e}");
 
-    let joints: String = (0..6)
-        .map(|i| if i == 0 { "[[joints]]\nname = \"elbow_joint\"\n".to_string() } else { "[[joints]]\n".to_string() })
-        .collect();
+    let joints: String =
+        (0..6).map(|i| if i == 0 { "[[joints]]\nname = \"elbow_joint\"\n".to_string() } else { "[[joints]]\n".to_string() }).collect();
     let e = Robot::from_toml_str(&format!("{base}{joints}"), "name.toml", None).unwrap_err().to_string();
     assert!(e.contains("joints[0].name") && e.contains("shoulder_pan_joint"), "{e}");
 
@@ -666,10 +663,25 @@ fn model_csv_round_trip() {
         // … and within tolerance of the oracle.
         assert!(rel_err((1..=n).map(|i| v(&format!("g_{i}"))), s.g.iter().copied()) < 1e-9);
         assert!(rel_err((1..=n).map(|i| v(&format!("c_{i}"))), s.cqd.iter().copied()) < 1e-9);
-        assert!(rel_err((1..=n).flat_map(|i| (1..=n).map(move |j| (i, j))).map(|(i, j)| v(&format!("M_{i}_{j}"))), s.m.iter().flatten().copied()) < 1e-9);
-        assert!(rel_err((1..=6).flat_map(|r| (1..=n).map(move |c| (r, c))).map(|(r, c)| v(&format!("J_{r}_{c}"))), s.j.iter().flatten().copied()) < 1e-9);
+        assert!(
+            rel_err(
+                (1..=n).flat_map(|i| (1..=n).map(move |j| (i, j))).map(|(i, j)| v(&format!("M_{i}_{j}"))),
+                s.m.iter().flatten().copied()
+            ) < 1e-9
+        );
+        assert!(
+            rel_err(
+                (1..=6).flat_map(|r| (1..=n).map(move |c| (r, c))).map(|(r, c)| v(&format!("J_{r}_{c}"))),
+                s.j.iter().flatten().copied()
+            ) < 1e-9
+        );
         assert!(rel_err(["x", "y", "z"].map(|c| v(c)), s.tool_pos.iter().copied()) < 1e-9);
-        assert!(rel_err((1..=3).flat_map(|r| (1..=3).map(move |c| (r, c))).map(|(r, c)| v(&format!("r_{r}{c}"))), s.tool_r.iter().flatten().copied()) < TOOL_R_TOL);
+        assert!(
+            rel_err(
+                (1..=3).flat_map(|r| (1..=3).map(move |c| (r, c))).map(|(r, c)| v(&format!("r_{r}{c}"))),
+                s.tool_r.iter().flatten().copied()
+            ) < TOOL_R_TOL
+        );
     }
 }
 

@@ -7,9 +7,7 @@ use std::time::Duration;
 
 use prost::Message as _;
 use wrenchflow_core::msg::{self, MessageName};
-use wrenchflow_core::recording::{
-    read_messages, read_messages_from_slice, Compression, Recorder, RecorderOptions, RecordingError,
-};
+use wrenchflow_core::recording::{read_messages, read_messages_from_slice, Compression, Recorder, RecorderOptions, RecordingError};
 
 fn tmp(name: &str) -> PathBuf {
     static N: AtomicUsize = AtomicUsize::new(0);
@@ -42,12 +40,7 @@ fn truth(seq: u64) -> msg::Truth {
 }
 
 fn opts(chunk: u64, compression: Compression) -> RecorderOptions {
-    RecorderOptions {
-        chunk_size_bytes: chunk,
-        flush_interval: Duration::from_secs(3600),
-        compression,
-        sync_data: false,
-    }
+    RecorderOptions { chunk_size_bytes: chunk, flush_interval: Duration::from_secs(3600), compression, sync_data: false }
 }
 
 /// Writes `n` joint states and truths, returning what was written in order.

@@ -162,10 +162,7 @@ fn panda_excerpt_replays_joint_torque_and_truth() {
         assert!(s.current.is_empty(), "no motor currents in the simulation");
         assert_eq!(s.q_cmd, plain.family(k, "q_target", 7));
         let truth = s.truth.as_ref().expect("truth on every row");
-        let w: Vec<f64> = ["fext_fx", "fext_fy", "fext_fz", "fext_mx", "fext_my", "fext_mz"]
-            .iter()
-            .map(|c| plain.get(k, c))
-            .collect();
+        let w: Vec<f64> = ["fext_fx", "fext_fy", "fext_fz", "fext_mx", "fext_my", "fext_mz"].iter().map(|c| plain.get(k, c)).collect();
         assert_eq!(truth.wrench.unwrap().to_vec(), w);
         assert_eq!(truth.tau_ext.as_ref().unwrap(), &plain.family(k, "tau_ext", 7));
         assert_eq!(truth.contact, plain.get(k, "contact") != 0.0);
@@ -256,7 +253,11 @@ fn error_messages_name_file_line_and_column() {
         ("t,q_1,fext_fx,fext_fy\n0,1,2,0\n0.1,1,2,0\n", ": missing column \"fext_fz\"", "partial wrench"),
         ("t,q_1,q_1\n0,1,2\n0.1,1,2\n", ":1: column \"q_1\" appears twice", "duplicate column"),
         ("t,q_1\n0,1\n", ": 1 data rows: a replay needs at least 2", "one row"),
-        ("t,q_1,i_1\n0,1,2\n0.1,1,2\n", ": the file has motor currents (i_1..i_1) and no joint torques (tau_*): drive gains are needed", "no gains"),
+        (
+            "t,q_1,i_1\n0,1,2\n0.1,1,2\n",
+            ": the file has motor currents (i_1..i_1) and no joint torques (tau_*): drive gains are needed",
+            "no gains",
+        ),
     ];
     for (csv, want, what) in cases {
         let path = write_tmp("data.csv", csv.as_bytes());
@@ -282,10 +283,7 @@ fn gains_and_joint_count_mismatches() {
     let path = fixture("ur5_standstill_ft_excerpt.csv");
     let msg = input_error(ReplaySource::open(&path, ReplayOptions::default()));
     assert!(msg.contains("drive gains are needed"), "{msg}");
-    let msg = input_error(ReplaySource::open(
-        &path,
-        ReplayOptions { drive_gains: Some(vec![1.0; 7]), ..Default::default() },
-    ));
+    let msg = input_error(ReplaySource::open(&path, ReplayOptions { drive_gains: Some(vec![1.0; 7]), ..Default::default() }));
     assert!(msg.contains("7 drive gains given for 6 joints"), "{msg}");
     let msg = input_error(ReplaySource::open(
         &path,
@@ -306,10 +304,7 @@ fn empty_header_only_missing_and_garbage_files_fail_without_panic() {
     assert!(msg.contains("empty file"), "{msg}");
     let msg = input_error(ReplaySource::open(write_tmp("header.csv", b"t,q_1,q_2\n"), ReplayOptions::default()));
     assert!(msg.contains("0 data rows"), "{msg}");
-    assert!(matches!(
-        ReplaySource::open(tmp("does-not-exist.csv"), ReplayOptions::default()),
-        Err(DriveError::Io { .. })
-    ));
+    assert!(matches!(ReplaySource::open(tmp("does-not-exist.csv"), ReplayOptions::default()), Err(DriveError::Io { .. })));
     // Random bytes, random bytes after a valid header, and invalid UTF-8 in cells.
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut rand_bytes = |n: usize| -> Vec<u8> {
@@ -365,7 +360,12 @@ fn to_messages(robot: &str, seq: u64, s: &DriveSample) -> (msg::JointState, Opti
 fn record(path: &Path, robot: &str, samples: &[DriveSample], chunk: u64) -> Recorder {
     let mut rec = Recorder::create(
         path,
-        RecorderOptions { chunk_size_bytes: chunk, flush_interval: Duration::from_secs(60), compression: Compression::Zstd, sync_data: false },
+        RecorderOptions {
+            chunk_size_bytes: chunk,
+            flush_interval: Duration::from_secs(60),
+            compression: Compression::Zstd,
+            sync_data: false,
+        },
     )
     .unwrap();
     let keys = wrenchflow_core::keys::Keys::new(robot);
@@ -382,10 +382,9 @@ fn record(path: &Path, robot: &str, samples: &[DriveSample], chunk: u64) -> Reco
 
 #[test]
 fn mcap_round_trip_gives_identical_samples() {
-    for (fixture_name, opts) in [
-        ("panda_collision_pulse_excerpt.csv", ReplayOptions::default()),
-        ("ur5_standstill_ft_excerpt.csv", gains()),
-    ] {
+    for (fixture_name, opts) in
+        [("panda_collision_pulse_excerpt.csv", ReplayOptions::default()), ("ur5_standstill_ft_excerpt.csv", gains())]
+    {
         let samples = drain(&mut ReplaySource::open(fixture(fixture_name), opts).unwrap());
         let path = tmp("round.mcap");
         record(&path, "arm", &samples, 1 << 16).finish().unwrap();

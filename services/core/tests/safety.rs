@@ -2,9 +2,7 @@
 //! and explicit clocks (no Zenoh, no wall clock).
 
 use wrenchflow_core::msg::{ExternalTorque, Header, SafetyMode, StopAck, StopCause, Wrench};
-use wrenchflow_core::safety::{
-    region, CollisionDetector, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome, SafetyMonitor,
-};
+use wrenchflow_core::safety::{region, CollisionDetector, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome, SafetyMonitor};
 
 const DT: f64 = 0.001;
 
@@ -101,8 +99,7 @@ fn a_9_ms_spike_does_not_stop_an_11_ms_one_does() {
 #[test]
 fn the_offline_collision_flag_is_not_latched() {
     let mut d = CollisionDetector::new(CollisionRule::default());
-    let flags: Vec<bool> =
-        (0..30).map(|i| d.update(i as f64 * DT, &[0.0, if i < 15 { 40.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0])).collect();
+    let flags: Vec<bool> = (0..30).map(|i| d.update(i as f64 * DT, &[0.0, if i < 15 { 40.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0])).collect();
     assert_eq!(flags.iter().position(|f| *f), Some(10));
     assert!(flags[10..15].iter().all(|f| *f));
     assert!(flags[15..].iter().all(|f| !*f));
@@ -324,13 +321,11 @@ fn a_stage_that_never_comes_up_stops_after_the_grace() {
 
 #[test]
 fn joint_torque_rule() {
-    let config = MonitorConfig {
-        joint_torque: JointTorqueRule { limits: vec![20.0, 20.0, 5.0], persistence_s: 0.010 },
-        ..Default::default()
-    };
+    let config =
+        MonitorConfig { joint_torque: JointTorqueRule { limits: vec![20.0, 20.0, 5.0], persistence_s: 0.010 }, ..Default::default() };
     let mut m = monitor(config.clone());
     feed(&mut m, 1, 0.0, &[0.0; 2]); // active estimator m1
-    // A shadow far over the limit does not stop.
+                                     // A shadow far over the limit does not stop.
     for i in 0..20 {
         let t = 0.002 + i as f64 * DT;
         assert!(m.on_ext_torque(&ext("shadow", 3 + i, t, vec![0.0, 0.0, 100.0]), now(t)).is_none());

@@ -1,6 +1,5 @@
 //! Behaviour of the built-in simulator (`wrenchflow_core::sim`).
 
-
 use nalgebra::{DMatrix, Vector3};
 use wrenchflow_core::drive::{DriveError, DriveSample, DriveSource};
 use wrenchflow_core::model::{forward_kinematics, frame_jacobian, frame_placement, gravity, Data, Robot};
@@ -85,10 +84,9 @@ fn unactuated_arm_without_gravity_conserves_energy() {
         assert!(out.qd.iter().any(|v| v.abs() > 0.1));
         max_rel
     }
-    for (name, qd0) in [
-        ("free_motion", vec![0.5, -0.4, 0.6, 0.8, -0.7, 1.0]),
-        ("panda_free_motion", vec![0.5, -0.4, 0.6, 0.8, -0.7, 1.0, -0.6]),
-    ] {
+    for (name, qd0) in
+        [("free_motion", vec![0.5, -0.4, 0.6, 0.8, -0.7, 1.0]), ("panda_free_motion", vec![0.5, -0.4, 0.6, 0.8, -0.7, 1.0, -0.6])]
+    {
         let e1 = max_energy_error(name, qd0.clone(), 0.00025);
         let e2 = max_energy_error(name, qd0, 0.000125);
         println!("{name}: max relative energy error over 1 s: {e1:.2e} at h = 0.25 ms, {e2:.2e} at 0.125 ms");
@@ -493,9 +491,7 @@ fn scenario_errors_name_the_file_and_field() {
     let base = BUILTIN.iter().find(|(n, _)| *n == "link_push").unwrap().1;
     let e = Scenario::parse(&format!("{base}\nbogus_field = 1\n"), "my.toml").unwrap_err().to_string();
     assert!(e.contains("my.toml") && e.contains("bogus_field"), "{e}");
-    let e = Scenario::parse(&base.replace("force = [0.0, 30.0, 0.0]", "force = [0.0, 30.0]"), "my.toml")
-        .unwrap_err()
-        .to_string();
+    let e = Scenario::parse(&base.replace("force = [0.0, 30.0, 0.0]", "force = [0.0, 30.0]"), "my.toml").unwrap_err().to_string();
     assert!(e.contains("my.toml") && e.contains("force"), "{e}");
     let e = Scenario::parse(&base.replace("end_s = 6.0", "end_s = 1.0"), "my.toml").unwrap_err().to_string();
     assert!(e.contains("loads[0]") && e.contains("end_s"), "{e}");

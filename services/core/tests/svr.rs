@@ -100,8 +100,20 @@ fn model_file_round_trips() {
     assert_eq!(back.training, m.training);
     for (a, b) in back.joints.iter().zip(&m.joints) {
         assert_eq!(a.support.len(), b.support.len());
-        let fa: Vec<f64> = [a.c, a.gamma, a.epsilon, a.y_mean, a.y_std, a.bias].into_iter().chain(a.x_mean.clone()).chain(a.x_std.clone()).chain(a.coef.clone()).chain(a.support.concat()).collect();
-        let fb: Vec<f64> = [b.c, b.gamma, b.epsilon, b.y_mean, b.y_std, b.bias].into_iter().chain(b.x_mean.clone()).chain(b.x_std.clone()).chain(b.coef.clone()).chain(b.support.concat()).collect();
+        let fa: Vec<f64> = [a.c, a.gamma, a.epsilon, a.y_mean, a.y_std, a.bias]
+            .into_iter()
+            .chain(a.x_mean.clone())
+            .chain(a.x_std.clone())
+            .chain(a.coef.clone())
+            .chain(a.support.concat())
+            .collect();
+        let fb: Vec<f64> = [b.c, b.gamma, b.epsilon, b.y_mean, b.y_std, b.bias]
+            .into_iter()
+            .chain(b.x_mean.clone())
+            .chain(b.x_std.clone())
+            .chain(b.coef.clone())
+            .chain(b.support.concat())
+            .collect();
         assert!(fa.iter().zip(&fb).all(|(x, y)| (x - y).abs() <= 1e-12 * y.abs().max(1.0)), "{fa:?} vs {fb:?}");
     }
     let x = [0.3, -0.2, 0.1];
@@ -116,8 +128,18 @@ fn broken_model_files_name_the_file_and_the_field() {
     std::fs::create_dir_all(&dir).unwrap();
     let good = serde_json::to_value(small_model()).unwrap();
     let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
-        ("no_gamma", Box::new(|v: &mut serde_json::Value| { v["joints"][0].as_object_mut().unwrap().remove("gamma"); }), "gamma"),
-        ("short_sv", Box::new(|v: &mut serde_json::Value| v["joints"][0]["support"][0] = serde_json::json!([1.0, 2.0])), "joints[0].support[0]"),
+        (
+            "no_gamma",
+            Box::new(|v: &mut serde_json::Value| {
+                v["joints"][0].as_object_mut().unwrap().remove("gamma");
+            }),
+            "gamma",
+        ),
+        (
+            "short_sv",
+            Box::new(|v: &mut serde_json::Value| v["joints"][0]["support"][0] = serde_json::json!([1.0, 2.0])),
+            "joints[0].support[0]",
+        ),
         ("coef_len", Box::new(|v: &mut serde_json::Value| v["joints"][1]["coef"] = serde_json::json!([1.0])), "joints[1].coef"),
         ("neg_gamma", Box::new(|v: &mut serde_json::Value| v["joints"][1]["gamma"] = serde_json::json!(-1.0)), "joints[1].gamma"),
         ("bad_std", Box::new(|v: &mut serde_json::Value| v["joints"][0]["x_std"][2] = serde_json::json!(0.0)), "joints[0].x_std[2]"),

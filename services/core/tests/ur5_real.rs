@@ -60,7 +60,8 @@ fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
     let mut pipeline = pipeline.with_wrench_prior(prior).unwrap();
     let (rows, rejected) = pipeline.run(&mut source).unwrap();
     assert!(rejected.is_empty(), "{rejected:?}");
-    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("ur5-real-{}-{fraction}-{}.csv", std::process::id(), mapped_by_prior));
+    let out =
+        PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("ur5-real-{}-{fraction}-{}.csv", std::process::id(), mapped_by_prior));
     write_estimate_csv(&out, &rows, n).unwrap();
     let report = eval::evaluate(Path::new(INPUT), &out, &EvalOptions::default()).unwrap();
     let _ = std::fs::remove_file(&out);

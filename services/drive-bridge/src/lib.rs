@@ -140,8 +140,7 @@ pub async fn run(
                                 if c.qd.is_empty() {
                                     Ok(())
                                 } else {
-                                    msg::check_len("JointCommand.qd", &c.qd, n)
-                                        .and_then(|_| msg::check_finite("JointCommand.qd", &c.qd))
+                                    msg::check_len("JointCommand.qd", &c.qd, n).and_then(|_| msg::check_finite("JointCommand.qd", &c.qd))
                                 }
                             })
                         {

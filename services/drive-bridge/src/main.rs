@@ -4,7 +4,10 @@ use wrenchflow_bus::{cancel_on_signal, init_tracing, open_session, CancellationT
 use wrenchflow_drive_bridge::{run, BridgeArgs};
 
 #[derive(Parser, Debug)]
-#[command(name = "drive-bridge", about = "Publishes joint states from a replay, the simulator or a drive; applies commands; holds on a stop")]
+#[command(
+    name = "drive-bridge",
+    about = "Publishes joint states from a replay, the simulator or a drive; applies commands; holds on a stop"
+)]
 struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,

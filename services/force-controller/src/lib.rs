@@ -189,12 +189,7 @@ impl Gate {
 }
 
 /// Runs the stage until `shutdown` (or `config.duration`).
-pub async fn run(
-    session: Session,
-    config: ForceControllerConfig,
-    robot: Robot,
-    shutdown: CancellationToken,
-) -> anyhow::Result<()> {
+pub async fn run(session: Session, config: ForceControllerConfig, robot: Robot, shutdown: CancellationToken) -> anyhow::Result<()> {
     let keys = Keys::new(&config.robot);
     let mut ctrl = HybridController::new(&robot, config.controller.clone()).map_err(|e| anyhow::anyhow!("force controller: {e}"))?;
     let status = StatusHandle::new(&config.robot, stage::FORCE_CONTROLLER, &config.instance);

@@ -43,11 +43,8 @@ impl Bench {
         let (pc, pt) = (free_port(), free_port());
         let test = open_session(&ZenohArgs::loopback(&[ep(pt)], &[])).await.unwrap();
         let keys = Keys::new(robot_name);
-        let cmd_sub = test
-            .declare_subscriber(keys.cmd_joint())
-            .with(wrenchflow_bus::zenoh::handlers::FifoChannel::new(100_000))
-            .await
-            .unwrap();
+        let cmd_sub =
+            test.declare_subscriber(keys.cmd_joint()).with(wrenchflow_bus::zenoh::handlers::FifoChannel::new(100_000)).await.unwrap();
         let wrench_pub = test.declare_publisher(keys.wrench()).await.unwrap();
         let safety_pub = test.declare_publisher(keys.safety_state()).await.unwrap();
 
@@ -75,12 +72,7 @@ impl Bench {
     }
 
     async fn safety(&self, mode: SafetyMode, stop_id: u64) {
-        let s = SafetyState {
-            header: Some(Header::source(&self.robot, 0, 0, 0.0)),
-            mode: mode as i32,
-            stop_id,
-            ..Default::default()
-        };
+        let s = SafetyState { header: Some(Header::source(&self.robot, 0, 0, 0.0)), mode: mode as i32, stop_id, ..Default::default() };
         self.safety_pub.put(s.encode_to_vec()).await.unwrap();
     }
 
@@ -209,8 +201,27 @@ fn flags_build_the_controller_configuration() {
         fc: ForceControllerArgs,
     }
     let cli = Cli::parse_from([
-        "fc", "--setpoint", "30", "--axes", "z", "--kp", "0.001", "--ki", "0.0005", "--speed", "0.05", "--stroke", "0.1",
-        "--path-axis", "y", "--approach-speed", "0.005", "--contact-threshold", "3", "--duration", "5",
+        "fc",
+        "--setpoint",
+        "30",
+        "--axes",
+        "z",
+        "--kp",
+        "0.001",
+        "--ki",
+        "0.0005",
+        "--speed",
+        "0.05",
+        "--stroke",
+        "0.1",
+        "--path-axis",
+        "y",
+        "--approach-speed",
+        "0.005",
+        "--contact-threshold",
+        "3",
+        "--duration",
+        "5",
     ]);
     let c = cli.fc.build("ur5").unwrap();
     assert_eq!(c.controller.setpoint[2], 30.0);

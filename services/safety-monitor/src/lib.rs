@@ -18,8 +18,7 @@ use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, Header, SafetyEvent, StopAck, StopCause, Wrench};
 use wrenchflow_core::safety::{
-    body_regions, cause_name, default_required_stages, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome,
-    SafetyMonitor,
+    body_regions, cause_name, default_required_stages, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome, SafetyMonitor,
 };
 use wrenchflow_core::time::now_ns;
 use zenoh::sample::SampleKind;
@@ -148,7 +147,10 @@ impl SafetyArgs {
                     match limits {
                         Some(l) if !l.is_empty() => JointTorqueRule::from_torque_limits(&l, self.joint_torque_fraction, persistence_s),
                         _ => {
-                            tracing::warn!("robot {} has no torque limit on every joint: joint torque rule off (give --joint-torque-limit)", r.config.name);
+                            tracing::warn!(
+                                "robot {} has no torque limit on every joint: joint torque rule off (give --joint-torque-limit)",
+                                r.config.name
+                            );
                             JointTorqueRule { persistence_s, ..JointTorqueRule::disabled() }
                         }
                     }
@@ -202,10 +204,7 @@ impl SafetyArgs {
             push("--persistence-ms", self.persistence_ms.to_string());
         }
         if !self.joint_torque_limit.is_empty() {
-            push(
-                "--joint-torque-limit",
-                self.joint_torque_limit.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","),
-            );
+            push("--joint-torque-limit", self.joint_torque_limit.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","));
         }
         if self.joint_torque_fraction != d.joint_torque_fraction {
             push("--joint-torque-fraction", self.joint_torque_fraction.to_string());
@@ -417,10 +416,8 @@ pub async fn run(session: Session, config: SafetyConfig, shutdown: CancellationT
         .await
         .map_err(|e| anyhow::anyhow!("declaring liveliness subscriber {}: {e}", keys.alive_all()))?;
     let reset_key = keys.safety_reset();
-    let queryable = session
-        .declare_queryable(reset_key.clone())
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring queryable {reset_key}: {e}"))?;
+    let queryable =
+        session.declare_queryable(reset_key.clone()).await.map_err(|e| anyhow::anyhow!("declaring queryable {reset_key}: {e}"))?;
     let _token = declare_alive(&session, &keys, stage::SAFETY_MONITOR, &config.instance).await?;
     let alive_prefix = format!("{}/", keys.alive_all().trim_end_matches("/**"));
     let ext_prefix = format!("{}/", keys.ext_torque_all().trim_end_matches("/*"));

@@ -45,8 +45,22 @@ fn region_limit_and_joint_limits() {
     assert!(cli.safety.resolve(&cli.robot).unwrap_err().to_string().contains("unknown body region"));
 
     let cli = parse(&[
-        "--robot-name", "r", "--force-limit", "50", "--joint-torque-limit", "10,10", "--joint-torque-limit", "5",
-        "--require-stage", "dynamics,estimator", "--deadline-ms", "20", "--seq-tolerance", "2", "--id", "b",
+        "--robot-name",
+        "r",
+        "--force-limit",
+        "50",
+        "--joint-torque-limit",
+        "10,10",
+        "--joint-torque-limit",
+        "5",
+        "--require-stage",
+        "dynamics,estimator",
+        "--deadline-ms",
+        "20",
+        "--seq-tolerance",
+        "2",
+        "--id",
+        "b",
     ])
     .unwrap();
     let c = cli.safety.resolve(&cli.robot).unwrap();

@@ -83,8 +83,7 @@ impl Bench {
         let force = Arc::new(AtomicU64::new(0f64.to_bits()));
         let pause = Arc::new(AtomicBool::new(false));
         {
-            let (test, force, pause, robot, shutdown) =
-                (test.clone(), force.clone(), pause.clone(), robot.to_string(), shutdown.clone());
+            let (test, force, pause, robot, shutdown) = (test.clone(), force.clone(), pause.clone(), robot.to_string(), shutdown.clone());
             let key = keys.wrench();
             tokio::spawn(async move {
                 let publisher = test.declare_publisher(key).await.unwrap();
@@ -108,19 +107,7 @@ impl Bench {
                 }
             });
         }
-        Bench {
-            robot: robot.to_string(),
-            keys,
-            test,
-            shutdown,
-            monitor,
-            tokens,
-            stop_sub,
-            state_sub,
-            events_sub,
-            force,
-            pause,
-        }
+        Bench { robot: robot.to_string(), keys, test, shutdown, monitor, tokens, stop_sub, state_sub, events_sub, force, pause }
     }
 
     fn set_force(&self, f: f64) {
@@ -230,12 +217,7 @@ async fn force_above_the_limit_stops_repeats_until_acked_and_resets_only_when_cl
     let causes: Vec<i32> = b.drain(&b.events_sub).iter().map(|s| s.last_event.as_ref().unwrap().cause).collect();
     assert_eq!(
         causes,
-        vec![
-            StopCause::ForceLimit as i32,
-            StopCause::ResetRefused as i32,
-            StopCause::ResetRefused as i32,
-            StopCause::Reset as i32
-        ]
+        vec![StopCause::ForceLimit as i32, StopCause::ResetRefused as i32, StopCause::ResetRefused as i32, StopCause::Reset as i32]
     );
 
     // A second stop gets the next id.

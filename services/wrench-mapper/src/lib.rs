@@ -10,7 +10,7 @@ pub mod selector;
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use selector::{Selector, SelectorConfig, Switch, SwapOutcome};
+use selector::{Selector, SelectorConfig, SwapOutcome, Switch};
 use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::mapping::{wrench_sample_with, DampingConfig, WrenchPrior};
@@ -134,8 +134,14 @@ impl MapperArgs {
         selector.validate().map_err(|e| anyhow::anyhow!("wrench-mapper flags: {e}"))?;
         let prior = match (&self.wrench_prior[..], self.tau_sigma.is_empty()) {
             ([], true) => None,
-            (&[f, m], false) => Some(WrenchPrior::new(self.tau_sigma.clone(), f, m).map_err(|e| anyhow::anyhow!("--wrench-prior/--tau-sigma: {e}"))?),
-            _ => anyhow::bail!("--wrench-prior F,M and --tau-sigma S1,...,Sn go together (got {:?} and {:?})", self.wrench_prior, self.tau_sigma),
+            (&[f, m], false) => {
+                Some(WrenchPrior::new(self.tau_sigma.clone(), f, m).map_err(|e| anyhow::anyhow!("--wrench-prior/--tau-sigma: {e}"))?)
+            }
+            _ => anyhow::bail!(
+                "--wrench-prior F,M and --tau-sigma S1,...,Sn go together (got {:?} and {:?})",
+                self.wrench_prior,
+                self.tau_sigma
+            ),
         };
         Ok(MapperConfig {
             prior,
@@ -291,10 +297,8 @@ pub async fn run(session: Session, config: MapperConfig, shutdown: CancellationT
         late_logged: None,
         late_suppressed: 0,
     };
-    let queryable = session
-        .declare_queryable(swap_key.clone())
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring swap queryable {swap_key}: {e}"))?;
+    let queryable =
+        session.declare_queryable(swap_key.clone()).await.map_err(|e| anyhow::anyhow!("declaring swap queryable {swap_key}: {e}"))?;
     let alive_prefix = keys.alive(stage::ESTIMATOR, "");
     // History: estimators that were up before the mapper are reported at once.
     let alive_sub = session

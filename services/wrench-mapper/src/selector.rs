@@ -282,11 +282,7 @@ impl Selector {
         }
         let age = now_s - inst.last_at;
         if age > self.cfg.fresh_s {
-            return Err(Refusal::Unhealthy(format!(
-                "stale: last sample {:.1} ms ago (limit {:.1} ms)",
-                age * 1e3,
-                self.cfg.fresh_s * 1e3
-            )));
+            return Err(Refusal::Unhealthy(format!("stale: last sample {:.1} ms ago (limit {:.1} ms)", age * 1e3, self.cfg.fresh_s * 1e3)));
         }
         if let Some((at, why)) = &inst.fault {
             if now_s - at <= self.cfg.fault_hold_s {
@@ -368,9 +364,16 @@ impl Selector {
         }
         let id = self.instances[a].id.clone();
         let why = if by_samples {
-            format!("{id} missed its deadline: no seq {n} while others delivered up to {newest} (limit {} samples)", self.cfg.deadline_samples)
+            format!(
+                "{id} missed its deadline: no seq {n} while others delivered up to {newest} (limit {} samples)",
+                self.cfg.deadline_samples
+            )
         } else {
-            format!("{id} missed its deadline: no seq {n} {:.1} ms after another instance delivered it (limit {:.1} ms)", (now_s - t) * 1e3, self.cfg.deadline_s * 1e3)
+            format!(
+                "{id} missed its deadline: no seq {n} {:.1} ms after another instance delivered it (limit {:.1} ms)",
+                (now_s - t) * 1e3,
+                self.cfg.deadline_s * 1e3
+            )
         };
         if !self.fail_over_to_standby(why.clone(), now_s) {
             // Late but alive: stays active; counted and logged once per missed seq.

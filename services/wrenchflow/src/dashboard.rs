@@ -159,9 +159,8 @@ pub async fn dashboard(session: Session, opts: DashboardOptions, shutdown: Cance
         .route("/ws", get(ws_upgrade))
         .route("/api/state", get(state_json))
         .with_state(app.clone());
-    let listener = tokio::net::TcpListener::bind(opts.listen)
-        .await
-        .map_err(|e| anyhow::anyhow!("dashboard: listening on {}: {e}", opts.listen))?;
+    let listener =
+        tokio::net::TcpListener::bind(opts.listen).await.map_err(|e| anyhow::anyhow!("dashboard: listening on {}: {e}", opts.listen))?;
     let local = listener.local_addr()?;
     outln!("dashboard for robot {robot}: http://{local}/");
     let swap_timeout = opts.swap_timeout;
@@ -281,9 +280,7 @@ fn handle_request(app: &Arc<App>, text: &str, reply: tokio::sync::mpsc::Sender<S
 
 /// Edges of the latency histogram, µs.
 pub fn hist_edges() -> Vec<f64> {
-    (0..=HIST_BINS_PER_DECADE * HIST_DECADES)
-        .map(|i| HIST_LO_US * 10f64.powf(i as f64 / HIST_BINS_PER_DECADE as f64))
-        .collect()
+    (0..=HIST_BINS_PER_DECADE * HIST_DECADES).map(|i| HIST_LO_US * 10f64.powf(i as f64 / HIST_BINS_PER_DECADE as f64)).collect()
 }
 
 /// Counts per bin of `values`: bin 0 holds everything below the second edge, the last

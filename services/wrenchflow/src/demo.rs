@@ -103,9 +103,11 @@ fn percentile(v: &[f64], q: f64) -> f64 {
 /// Waits, collecting, for `d` or until `until` holds.
 async fn pump(
     c: &mut Collected,
-    subs: (&zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-           &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-           &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>),
+    subs: (
+        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    ),
     graph: &mut ProcessGraph,
     d: Duration,
     until: impl Fn(&Collected) -> bool,
@@ -152,11 +154,7 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
     let ws = wrenchflow_bus::subscribe(&session, keys.wrench()).await?;
     let ts = wrenchflow_bus::subscribe(&session, keys.truth()).await?;
     let ss = wrenchflow_bus::subscribe(&session, keys.safety_state()).await?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys.alive("demo", "main"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _token = session.liveliness().declare_token(keys.alive("demo", "main")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     outln!("demo: starting the graph on loopback (peer mode, ports {}..), simulator scenario `demo`", opts.base_port);
     let mut graph = ProcessGraph::spawn_with_extra_wait(&spec, &[keys.alive("demo", "*")])?;
     let subs = (&ws, &ts, &ss);
@@ -191,17 +189,12 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
 
     // Phase 2: the collision must latch a stop.
     outln!("phase 2: collision pulse at t = 6.0 s");
-    let stopped = pump(&mut c, subs, &mut graph, Duration::from_secs(5), |c| {
-        c.states.iter().any(|s| s.mode == SafetyMode::ProtectiveStop as i32)
-    })
-    .await?;
+    let stopped =
+        pump(&mut c, subs, &mut graph, Duration::from_secs(5), |c| c.states.iter().any(|s| s.mode == SafetyMode::ProtectiveStop as i32))
+            .await?;
     let stop_state = c.states.iter().find(|s| s.mode == SafetyMode::ProtectiveStop as i32).cloned();
-    let onset = c
-        .truth
-        .values()
-        .filter(|(t, _, contact)| *contact && *t >= 5.9 && *t < 6.5)
-        .map(|(t, _, _)| *t)
-        .fold(f64::INFINITY, f64::min);
+    let onset =
+        c.truth.values().filter(|(t, _, contact)| *contact && *t >= 5.9 && *t < 6.5).map(|(t, _, _)| *t).fold(f64::INFINITY, f64::min);
     let stop_seq = stop_state.as_ref().and_then(|s| s.last_event.as_ref()).map(|e| e.seq);
     let stop_t = stop_seq.and_then(|seq| c.wrench.iter().find(|w| w.0 == seq).map(|w| w.1));
     let delay = match stop_t {
@@ -228,7 +221,8 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         }
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
-    let stops_before_contact = c.states.iter().filter(|s| s.mode == SafetyMode::ProtectiveStop as i32).map(|s| s.stop_id).max().unwrap_or(0);
+    let stops_before_contact =
+        c.states.iter().filter(|s| s.mode == SafetyMode::ProtectiveStop as i32).map(|s| s.stop_id).max().unwrap_or(0);
 
     // Phase 4: the force controller (the sixth binary) takes over.
     outln!("phase 4: force control, {} N along the path, {} s", opts.setpoint_n, opts.contact_s);
@@ -249,12 +243,8 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         c.truth.values().any(|(t, f, _)| *t > contact_from && f[2] >= 0.9 * sp)
     })
     .await?;
-    let t_touch = c
-        .truth
-        .values()
-        .filter(|(t, f, _)| *t > contact_from && f[2] >= 0.9 * sp)
-        .map(|(t, _, _)| *t)
-        .fold(f64::INFINITY, f64::min);
+    let t_touch =
+        c.truth.values().filter(|(t, f, _)| *t > contact_from && f[2] >= 0.9 * sp).map(|(t, _, _)| *t).fold(f64::INFINITY, f64::min);
     // Settle 2 s, then score `contact_s` seconds.
     let score_from = t_touch + 2.0;
     let score_to = score_from + opts.contact_s;
@@ -300,12 +290,7 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         }
     }
     let rmse: Vec<f64> = sq.iter().map(|s| (s / n.max(1) as f64).sqrt()).collect();
-    let track: Vec<f64> = c
-        .truth
-        .values()
-        .filter(|(t, _, _)| *t >= score_from && *t <= score_to)
-        .map(|(_, f, _)| f[2] - sp)
-        .collect();
+    let track: Vec<f64> = c.truth.values().filter(|(t, _, _)| *t >= score_from && *t <= score_to).map(|(_, f, _)| f[2] - sp).collect();
     let mae = track.iter().map(|e| e.abs()).sum::<f64>() / track.len().max(1) as f64;
     let trmse = (track.iter().map(|e| e * e).sum::<f64>() / track.len().max(1) as f64).sqrt();
     c.latency_s = latency.lock().map(|v| v.clone()).unwrap_or_default();
@@ -343,7 +328,12 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         format!("≥ {:.0} s", opts.contact_s * 0.95),
         scored_contact_s >= opts.contact_s * 0.95,
     ));
-    rows.push(("force tracking MAE".into(), format!("{mae:.3} N"), format!("≤ {} N", bounds.force_mae_n), !track.is_empty() && mae <= bounds.force_mae_n));
+    rows.push((
+        "force tracking MAE".into(),
+        format!("{mae:.3} N"),
+        format!("≤ {} N", bounds.force_mae_n),
+        !track.is_empty() && mae <= bounds.force_mae_n,
+    ));
     rows.push((
         "force tracking RMSE".into(),
         format!("{trmse:.3} N"),

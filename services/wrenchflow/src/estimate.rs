@@ -219,17 +219,10 @@ pub fn estimate_with(
     let est_args = args.estimator_args(rate);
     let prior = args.wrench_prior(robot)?;
     let est = wrap(est_args.build_for(robot)?, source.len());
-    let mut pipeline = Pipeline::new(
-        wire_name,
-        model,
-        dynamics.stage_config()?,
-        est,
-        &est_args.id(),
-        DampingConfig::default(),
-        CollisionRule::default(),
-    )
-    .and_then(|p| p.with_wrench_prior(prior))
-    .map_err(|e| anyhow::anyhow!(e))?;
+    let mut pipeline =
+        Pipeline::new(wire_name, model, dynamics.stage_config()?, est, &est_args.id(), DampingConfig::default(), CollisionRule::default())
+            .and_then(|p| p.with_wrench_prior(prior))
+            .map_err(|e| anyhow::anyhow!(e))?;
     let (rows, rejected) = pipeline.run(&mut source).map_err(|e| anyhow::anyhow!(e))?;
     Ok(EstimateOutcome { rows, rejected, n: robot.model.nv })
 }

@@ -81,10 +81,7 @@ pub fn bin_dir() -> PathBuf {
     if let Some(d) = std::env::var_os("WRENCHFLOW_BIN_DIR") {
         return PathBuf::from(d);
     }
-    let dir = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(|d| d.to_path_buf()))
-        .unwrap_or_else(|| PathBuf::from("."));
+    let dir = std::env::current_exe().ok().and_then(|p| p.parent().map(|d| d.to_path_buf())).unwrap_or_else(|| PathBuf::from("."));
     if dir.file_name().is_some_and(|n| n == "deps") {
         dir.parent().map(|d| d.to_path_buf()).unwrap_or(dir)
     } else {
@@ -136,7 +133,7 @@ impl ProcessGraph {
         lines.push(("dynamics".to_string(), z, with_name(a)));
         for e in &spec.estimators {
             let z = spec.child_zenoh(next());
-        let mut a: Vec<String> = Vec::new();
+            let mut a: Vec<String> = Vec::new();
             a.extend(robot.clone());
             a.extend(["--algo".into(), e.algo.clone(), "--id".into(), e.id.clone(), "--rate".into(), rate.clone()]);
             a.extend(e.extra.clone());
@@ -149,14 +146,14 @@ impl ProcessGraph {
         lines.push(("wrench-mapper".to_string(), z, a));
         if spec.safety_monitor {
             let z = spec.child_zenoh(next());
-        let mut a: Vec<String> = Vec::new();
+            let mut a: Vec<String> = Vec::new();
             a.extend(robot.clone());
             a.extend(spec.safety_extra.clone());
             lines.push(("safety-monitor".to_string(), z, with_name(a)));
         }
         if let Some(extra) = &spec.force_controller {
             let z = spec.child_zenoh(next());
-        let mut a: Vec<String> = Vec::new();
+            let mut a: Vec<String> = Vec::new();
             a.extend(robot.clone());
             a.extend(extra.clone());
             lines.push(("force-controller".to_string(), z, with_name(a)));
@@ -248,10 +245,7 @@ impl ProcessGraph {
     pub fn shutdown(&mut self) {
         for (_, c) in &mut self.children {
             if let Ok(None) = c.try_wait() {
-                let _ = Command::new("kill")
-                    .args(["-TERM", &c.id().to_string()])
-                    .stderr(Stdio::null())
-                    .status();
+                let _ = Command::new("kill").args(["-TERM", &c.id().to_string()]).stderr(Stdio::null()).status();
             }
         }
         let deadline = std::time::Instant::now() + Duration::from_secs(3);
@@ -338,8 +332,7 @@ mod stage_cli {
 }
 
 fn parse<P: clap::Parser>(bin: &str, args: &[String]) -> anyhow::Result<P> {
-    P::try_parse_from(std::iter::once(bin.to_string()).chain(args.iter().cloned()))
-        .map_err(|e| anyhow::anyhow!("{bin} flags: {e}"))
+    P::try_parse_from(std::iter::once(bin.to_string()).chain(args.iter().cloned())).map_err(|e| anyhow::anyhow!("{bin} flags: {e}"))
 }
 
 /// A stage of an in-process graph: its own thread, so it is stopped by `shutdown` and

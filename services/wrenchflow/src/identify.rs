@@ -120,12 +120,25 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         }
         anyhow::ensure!(period.is_finite(), "identify: no input recordings");
         let lags = timing::default_lags(period);
-        outln!("choosing the drive timing on the {} recordings: 2 velocity timings × {} lags ({} to {} s)", args.input.len(), lags.len(), lags[0], lags[lags.len() - 1]);
-        let show = |r: &timing::TimingRow| format!("{:<20} lag {:.6} s: |F| RMS {:.3} N, {} false stops", format!("{:?}", r.timing), r.lag_s, r.f_rms, r.false_stops);
+        outln!(
+            "choosing the drive timing on the {} recordings: 2 velocity timings × {} lags ({} to {} s)",
+            args.input.len(),
+            lags.len(),
+            lags[0],
+            lags[lags.len() - 1]
+        );
+        let show = |r: &timing::TimingRow| {
+            format!("{:<20} lag {:.6} s: |F| RMS {:.3} N, {} false stops", format!("{:?}", r.timing), r.lag_s, r.f_rms, r.false_stops)
+        };
         let choice = timing::choose(&robot, &wire, &args.input, &opts, &lags, |r| outln!("  {}", show(r)))?;
         let best = &choice.rows[choice.best];
         outln!("chosen: {}", show(best));
-        header.push_str(&format!("--choose-timing chose {} (of {} candidates; with neither timing correction: {})\n", show(best), choice.rows.len(), show(&choice.rows[0])));
+        header.push_str(&format!(
+            "--choose-timing chose {} (of {} candidates; with neither timing correction: {})\n",
+            show(best),
+            choice.rows.len(),
+            show(&choice.rows[0])
+        ));
         choice.report
     } else {
         identify::identify(&robot, &args.input, &opts).map_err(|e| anyhow::anyhow!(e))?

@@ -4,16 +4,16 @@
 #[macro_use]
 pub mod out;
 pub mod calibrate;
-pub mod identify;
-pub mod timing;
-pub mod record;
+pub mod compare;
+pub mod dashboard;
+pub mod demo;
 pub mod estimate;
 pub mod graph;
+pub mod identify;
+pub mod monitor;
+pub mod record;
 pub mod run;
-pub mod up;
-pub mod demo;
+pub mod timing;
 pub mod train;
 pub mod train_gbt;
-pub mod monitor;
-pub mod dashboard;
-pub mod compare;
+pub mod up;

@@ -274,8 +274,7 @@ async fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Model { robot, input, output } => {
             let robot = robot.load()?;
-            let n = wrenchflow_core::model_csv::run_model_csv(&robot, &input, &output)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let n = wrenchflow_core::model_csv::run_model_csv(&robot, &input, &output).map_err(|e| anyhow::anyhow!("{e}"))?;
             eprintln!("wrote {n} rows to {}", output.display());
         }
         Command::Estimate { robot: robot_args, pipeline, input, output } => {
@@ -325,12 +324,20 @@ async fn main() -> anyhow::Result<()> {
             wrenchflow::estimate::write(&output, &outcome)?;
             eprintln!("wrote {} rows to {} ({} rejected)", outcome.rows.len(), output.display(), outcome.rejected.len());
         }
-        Command::Up { robot: robot_args, sim, replay, looping, estimators, active, rate, no_controller, port, in_process, wrench_prior } => {
-            let robot_args = if robot_args.robot.is_none() && robot_args.urdf.is_none() {
-                RobotArgs::preset("ur5")
-            } else {
-                robot_args
-            };
+        Command::Up {
+            robot: robot_args,
+            sim,
+            replay,
+            looping,
+            estimators,
+            active,
+            rate,
+            no_controller,
+            port,
+            in_process,
+            wrench_prior,
+        } => {
+            let robot_args = if robot_args.robot.is_none() && robot_args.urdf.is_none() { RobotArgs::preset("ur5") } else { robot_args };
             let robot = robot_args.load()?;
             let wire = robot_args.wire_name(&robot);
             // The simulator publishes at its scenario's period, whatever the stages are told:
@@ -371,7 +378,9 @@ async fn main() -> anyhow::Result<()> {
                 active,
                 rate: rate.unwrap_or(default_rate),
                 dynamics_extra: Vec::new(),
-                mapper_extra: wrenchflow::estimate::mapper_flags(wrenchflow::estimate::wrench_prior_for(&robot, wrench_prior.as_deref())?.as_ref()),
+                mapper_extra: wrenchflow::estimate::mapper_flags(
+                    wrenchflow::estimate::wrench_prior_for(&robot, wrench_prior.as_deref())?.as_ref(),
+                ),
                 safety_extra: Vec::new(),
                 force_controller: if no_controller { None } else { Some(Vec::new()) },
                 base_port: port,
@@ -396,7 +405,13 @@ async fn main() -> anyhow::Result<()> {
             let cmd: Vec<String> = std::env::args().collect();
             report
                 .calibration
-                .save(&output, &format!("# Kalman filter noise calibration (wrenchflow calibrate; paper 001 §3.2–3.4)\n# Produced by: {}\n", cmd.join(" ")))
+                .save(
+                    &output,
+                    &format!(
+                        "# Kalman filter noise calibration (wrenchflow calibrate; paper 001 §3.2–3.4)\n# Produced by: {}\n",
+                        cmd.join(" ")
+                    ),
+                )
                 .map_err(|e| anyhow::anyhow!(e))?;
             outln!("wrote {}", output.display());
         }

@@ -53,10 +53,7 @@ pub async fn discover_robot(session: &Session, wait: Duration) -> anyhow::Result
                 "no running wrenchflow graph found (no liveliness token on wf/*/alive/**); \
                  check the Zenoh endpoint (-e) or pass --robot"
             ),
-            _ => anyhow::bail!(
-                "several robots are running ({}); pick one with --robot",
-                robots.into_iter().collect::<Vec<_>>().join(", ")
-            ),
+            _ => anyhow::bail!("several robots are running ({}); pick one with --robot", robots.into_iter().collect::<Vec<_>>().join(", ")),
         }
     }
 }
@@ -66,12 +63,7 @@ pub async fn discover_robot(session: &Session, wait: Duration) -> anyhow::Result
 /// b at seq N` or `already active`), `Err` its refusal or that nobody answered.
 pub async fn request_swap(session: &Session, keys: &Keys, to: &str, timeout: Duration) -> Result<String, String> {
     let key = keys.swap();
-    let replies = session
-        .get(key.clone())
-        .payload(to.to_string())
-        .timeout(timeout)
-        .await
-        .map_err(|e| format!("querying {key}: {e}"))?;
+    let replies = session.get(key.clone()).payload(to.to_string()).timeout(timeout).await.map_err(|e| format!("querying {key}: {e}"))?;
     match replies.recv_async().await {
         Ok(reply) => match reply.result() {
             Ok(sample) => Ok(text(sample.payload())),

@@ -31,11 +31,9 @@ pub async fn record(session: Session, config: RecordConfig, shutdown: Cancellati
         Some(r) => Keys::new(r).all(),
         None => "wf/**".to_string(),
     };
-    let mut recorder = Recorder::create(
-        &config.output,
-        RecorderOptions { flush_interval: config.flush_interval, ..RecorderOptions::default() },
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", config.output.display()))?;
+    let mut recorder =
+        Recorder::create(&config.output, RecorderOptions { flush_interval: config.flush_interval, ..RecorderOptions::default() })
+            .map_err(|e| anyhow::anyhow!("{}: {e}", config.output.display()))?;
     let sub = subscribe(&session, key.clone()).await?;
     // Announced after the subscription exists, so a source waiting for it loses nothing.
     let _token = match &config.robot {

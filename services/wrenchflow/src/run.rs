@@ -85,7 +85,10 @@ pub async fn run_many(
     let Some(args) = all_args.first() else { anyhow::bail!("run: no estimator") };
     for (k, a) in all_args.iter().enumerate() {
         if a.rate != args.rate || a.dynamics_cli() != args.dynamics_cli() {
-            anyhow::bail!("run: estimator {} has other dynamics flags or rate than the first (one graph has one dynamics stage)", a.estimator);
+            anyhow::bail!(
+                "run: estimator {} has other dynamics flags or rate than the first (one graph has one dynamics stage)",
+                a.estimator
+            );
         }
         if a.wrench_prior != args.wrench_prior {
             anyhow::bail!("run: estimator {} has another --wrench-prior than the first (one graph has one wrench mapper)", a.estimator);
@@ -124,11 +127,7 @@ pub async fn run_many(
     let shadow_prefix = keys.wrench_shadow("");
     let sub = wrenchflow_bus::subscribe(&session, format!("{active_key}/**")).await?;
     // The bridge waits for this token too, so the first sample is not missed here.
-    let _token = session
-        .liveliness()
-        .declare_token(format!("wf/{wire}/alive/collector/run"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _token = session.liveliness().declare_token(format!("wf/{wire}/alive/collector/run")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let wait = [format!("wf/{wire}/alive/collector/*")];
     let mut graph = if opts.in_process {
         Graph::InProcess(InProcessGraph::spawn(&spec, &session, &wait)?)
@@ -145,7 +144,12 @@ pub async fn run_many(
     let mut per: Vec<Collected> = spec
         .estimators
         .iter()
-        .map(|e| Collected { id: e.id.clone(), detector: CollisionDetector::new(CollisionRule::default()), rows: Vec::with_capacity(expected), rejected: Vec::new() })
+        .map(|e| Collected {
+            id: e.id.clone(),
+            detector: CollisionDetector::new(CollisionRule::default()),
+            rows: Vec::with_capacity(expected),
+            rejected: Vec::new(),
+        })
         .collect();
     let mut stray = Vec::new();
     let started = Instant::now();

@@ -68,7 +68,8 @@ pub fn choose(
     anyhow::ensure!(!lags.is_empty(), "--choose-timing: no lag to try");
     anyhow::ensure!(!inputs.is_empty(), "--choose-timing: no input recordings");
     // Read once; each candidate's identification aligns its own copy by its lag.
-    let recs: Vec<Recording> = inputs.iter().map(|p| Recording::from_csv(p, robot.n())).collect::<Result<_, _>>().map_err(|e| anyhow::anyhow!(e))?;
+    let recs: Vec<Recording> =
+        inputs.iter().map(|p| Recording::from_csv(p, robot.n())).collect::<Result<_, _>>().map_err(|e| anyhow::anyhow!(e))?;
     let mut rows: Vec<TimingRow> = Vec::new();
     let mut best: Option<(usize, IdentifyReport)> = None;
     for timing in [VelocityTiming::BackwardDifference, VelocityTiming::AtSample] {

@@ -116,8 +116,8 @@ pub fn train_svr(args: &SvrTrainArgs) -> anyhow::Result<()> {
         b
     };
     let started = std::time::Instant::now();
-    let (mut model, report) = svr_train::train(&train_recs, &test_recs, &opts, &mut |done, _| bar.set_position(done as u64))
-        .map_err(|e| anyhow::anyhow!(e))?;
+    let (mut model, report) =
+        svr_train::train(&train_recs, &test_recs, &opts, &mut |done, _| bar.set_position(done as u64)).map_err(|e| anyhow::anyhow!(e))?;
     bar.finish_and_clear();
     let cmd: Vec<String> = std::env::args().collect();
     if let Some(t) = model.training.as_object_mut() {
@@ -150,10 +150,7 @@ pub fn print_report(report: &TrainReport) {
         } else {
             ""
         };
-        println!(
-            "{:<6} {:>9.4} {:>8.4} {:>8.4} {:>6} {:>10.4} {}",
-            j.joint, j.c, j.gamma, j.epsilon, j.n_support, j.validation_rmse, note
-        );
+        println!("{:<6} {:>9.4} {:>8.4} {:>8.4} {:>6} {:>10.4} {}", j.joint, j.c, j.gamma, j.epsilon, j.n_support, j.validation_rmse, note);
     }
     println!("{}", header());
     for j in &report.joints {

@@ -101,7 +101,15 @@ pub struct TrainOutcome {
     pub test_rows: usize,
 }
 
-fn collect(args: &TrainGbtArgs, robot: &wrenchflow_core::model::Robot, wire: &str, files: &[PathBuf], mode: LearnedMode, set: &mut TrainingSet, first_index: usize) -> anyhow::Result<()> {
+fn collect(
+    args: &TrainGbtArgs,
+    robot: &wrenchflow_core::model::Robot,
+    wire: &str,
+    files: &[PathBuf],
+    mode: LearnedMode,
+    set: &mut TrainingSet,
+    first_index: usize,
+) -> anyhow::Result<()> {
     for (k, path) in files.iter().enumerate() {
         let mut source = open_replay(robot, wire, path)?;
         let rate = nominal_rate(args.rate, &source);
@@ -157,7 +165,11 @@ pub fn train(args: &TrainGbtArgs) -> anyhow::Result<TrainOutcome> {
         }
     } else {
         for r in 0..set.len() {
-            if set.file[r] < n_in { train_rows.push(r) } else { test_rows.push(r) }
+            if set.file[r] < n_in {
+                train_rows.push(r)
+            } else {
+                test_rows.push(r)
+            }
         }
     }
     if train_rows.len() < 2 {
@@ -170,7 +182,8 @@ pub fn train(args: &TrainGbtArgs) -> anyhow::Result<TrainOutcome> {
     let mut fits = Vec::with_capacity(n);
     for j in 0..n {
         let y_train = set.target(j, &train_rows);
-        let e = gbt::train(&Dataset { n_inputs: d, x: &x_train, y: &y_train }, &opts).map_err(|e| anyhow::anyhow!("joint {}: {e}", j + 1))?;
+        let e =
+            gbt::train(&Dataset { n_inputs: d, x: &x_train, y: &y_train }, &opts).map_err(|e| anyhow::anyhow!("joint {}: {e}", j + 1))?;
         let p_train: Vec<f64> = x_train.chunks(d).map(|x| e.predict(x)).collect();
         let y_test = set.target(j, &test_rows);
         let p_test: Vec<f64> = x_test.chunks(d).map(|x| e.predict(x)).collect();

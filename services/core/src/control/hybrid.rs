@@ -140,13 +140,7 @@ impl Default for ControllerConfig {
                 k_aw: omega_c,
             },
             // Moments: the same crossover on the wrist drives' ~50 N·m/rad.
-            moment_gains: PiGains {
-                kp: omega_c / 50.0,
-                ki: omega_c / 50.0 * omega_c / 4.0,
-                u_max: 0.2,
-                i_max: 0.1,
-                k_aw: omega_c,
-            },
+            moment_gains: PiGains { kp: omega_c / 50.0, ki: omega_c / 50.0 * omega_c / 4.0, u_max: 0.2, i_max: 0.1, k_aw: omega_c },
             setpoint_rate: 40.0,
             stiffness_estimate: k_series,
             approach_speed: 0.01,
@@ -365,11 +359,7 @@ impl HybridController {
         // Approach along the linear part of the set-point on the force axes; with no
         // linear force set-point there is nothing to approach (contact is assumed).
         let mut approach_dir = [0.0; 6];
-        let norm: f64 = (0..3)
-            .filter(|&i| cfg.force_axes.contains_index(i))
-            .map(|i| cfg.setpoint[i] * cfg.setpoint[i])
-            .sum::<f64>()
-            .sqrt();
+        let norm: f64 = (0..3).filter(|&i| cfg.force_axes.contains_index(i)).map(|i| cfg.setpoint[i] * cfg.setpoint[i]).sum::<f64>().sqrt();
         if norm > 0.0 {
             for i in (0..3).filter(|&i| cfg.force_axes.contains_index(i)) {
                 approach_dir[i] = cfg.setpoint[i] / norm;
@@ -571,11 +561,7 @@ impl HybridController {
                 let i = a.index();
                 let span = self.cfg.setpoint[i] - self.ramp_from[i];
                 self.setpoint_now[i] = self.ramp_from[i] + span * sstep;
-                let ff = if a.is_linear() && self.cfg.stiffness_estimate > 0.0 {
-                    span * ds / self.cfg.stiffness_estimate
-                } else {
-                    0.0
-                };
+                let ff = if a.is_linear() && self.cfg.stiffness_estimate > 0.0 { span * ds / self.cfg.stiffness_estimate } else { 0.0 };
                 let e = self.setpoint_now[i] - applied[i];
                 self.state.error[i] = e;
                 settled &= e.abs() <= self.cfg.settle_tolerance;
@@ -673,7 +659,8 @@ impl HybridController {
     /// One-line summary for a status detail.
     pub fn summary(&self) -> String {
         let a = self.cfg.force_axes;
-        let f: Vec<String> = a.iter().map(|x| format!("{}={:.1}/{:.1}", x, self.state.applied[x.index()], self.state.setpoint[x.index()])).collect();
+        let f: Vec<String> =
+            a.iter().map(|x| format!("{}={:.1}/{:.1}", x, self.state.applied[x.index()], self.state.setpoint[x.index()])).collect();
         format!("phase={} F[{}] s={:.3}", self.phase.name(), f.join(" "), self.state.path.s)
     }
 }

@@ -116,14 +116,7 @@ impl IkIntegrator {
     /// q̇ for task twist `v` at Jacobian `j`, scaled into the velocity limits, then
     /// `q_cmd += q̇ dt` clamped into the position limits; `qd` receives the q̇ actually
     /// applied (zero on a joint held at its limit).
-    pub fn step(
-        &self,
-        j: &DMatrix<f64>,
-        v: &Vector6<f64>,
-        dt: f64,
-        q_cmd: &mut [f64],
-        qd: &mut [f64],
-    ) -> IkInfo {
+    pub fn step(&self, j: &DMatrix<f64>, v: &Vector6<f64>, dt: f64, q_cmd: &mut [f64], qd: &mut [f64]) -> IkInfo {
         let (sigma_min, damping) = dls_solve(j, v, &self.damping, qd);
         let mut scale: f64 = 1.0;
         for (i, &w) in qd.iter().enumerate() {

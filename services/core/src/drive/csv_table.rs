@@ -40,10 +40,8 @@ impl CsvTable {
             .flexible(true)
             .trim(csv::Trim::All)
             .from_reader(bytes);
-        let header = reader
-            .byte_headers()
-            .map_err(|e| err(e.position().map_or(1, |p| p.line()), format!("cannot read the header: {e}")))?
-            .clone();
+        let header =
+            reader.byte_headers().map_err(|e| err(e.position().map_or(1, |p| p.line()), format!("cannot read the header: {e}")))?.clone();
         if header.is_empty() || (header.len() == 1 && header[0].is_empty()) {
             return Err(DriveError::Input(format!("{name}: empty file (no header row)")));
         }
@@ -52,10 +50,7 @@ impl CsvTable {
         for (i, field) in header.iter().enumerate() {
             let col = String::from_utf8_lossy(field).into_owned();
             if let Some(first) = index.insert(col.clone(), i) {
-                return Err(err(
-                    1,
-                    format!("column \"{col}\" appears twice (fields {} and {})", first + 1, i + 1),
-                ));
+                return Err(err(1, format!("column \"{col}\" appears twice (fields {} and {})", first + 1, i + 1)));
             }
             columns.push(col);
         }
@@ -75,10 +70,7 @@ impl CsvTable {
             }
             let line = record.position().map_or(0, |p| p.line());
             if record.len() != width {
-                return Err(err(
-                    line,
-                    format!("row has {} fields, the header has {width}", record.len()),
-                ));
+                return Err(err(line, format!("row has {} fields, the header has {width}", record.len())));
             }
             for field in record.iter() {
                 cells.push(String::from_utf8_lossy(field).into_owned());
@@ -121,26 +113,19 @@ impl CsvTable {
             for col in g.iter() {
                 match self.index.get(col.as_str()) {
                     Some(&i) => v.push(i),
-                    None => {
-                        return Err(DriveError::Input(format!(
-                            "{}: missing column \"{col}\"",
-                            self.name
-                        )))
-                    }
+                    None => return Err(DriveError::Input(format!("{}: missing column \"{col}\"", self.name))),
                 }
             }
             idx.push(v);
         }
         let width = self.columns.len();
-        let mut out: Vec<Vec<f64>> =
-            idx.iter().map(|v| Vec::with_capacity(v.len() * self.rows())).collect();
+        let mut out: Vec<Vec<f64>> = idx.iter().map(|v| Vec::with_capacity(v.len() * self.rows())).collect();
         for row in 0..self.rows() {
             let cells = &self.cells[row * width..(row + 1) * width];
             for (g, cols) in idx.iter().enumerate() {
                 for &c in cols {
                     let cell = &cells[c];
-                    let value = parse_number(cell)
-                        .map_err(|what| self.error_at(row, &self.columns[c], &what))?;
+                    let value = parse_number(cell).map_err(|what| self.error_at(row, &self.columns[c], &what))?;
                     out[g].push(value);
                 }
             }

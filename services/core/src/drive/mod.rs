@@ -39,12 +39,7 @@ pub struct DriveSample {
 
 impl DriveSample {
     pub fn with_joints(n: usize) -> Self {
-        DriveSample {
-            q: vec![0.0; n],
-            qd: vec![0.0; n],
-            tau: vec![0.0; n],
-            ..Default::default()
-        }
+        DriveSample { q: vec![0.0; n], qd: vec![0.0; n], tau: vec![0.0; n], ..Default::default() }
     }
 }
 

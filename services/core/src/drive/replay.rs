@@ -117,9 +117,7 @@ impl ReplaySource {
         check_family(name, "q", &q_idx, n)?;
         if let Some(expected) = opts.expected_joints {
             if expected != n {
-                return Err(input(format!(
-                    "the file has {n} joints (q_1..q_{n}) but the robot model has {expected}"
-                )));
+                return Err(input(format!("the file has {n} joints (q_1..q_{n}) but the robot model has {expected}")));
             }
         }
         // Every other family, when present, must be complete and of the same length.
@@ -144,9 +142,7 @@ impl ReplaySource {
             6 => true,
             _ => {
                 let missing = FEXT.iter().find(|c| !table.has(c)).expect("some are missing");
-                return Err(input(format!(
-                    "missing column \"{missing}\" (the true wrench needs all six fext_fx..fext_mz)"
-                )));
+                return Err(input(format!("missing column \"{missing}\" (the true wrench needs all six fext_fx..fext_mz)")));
             }
         };
         let has_contact = table.has("contact");
@@ -158,12 +154,7 @@ impl ReplaySource {
                         "the file has motor currents (i_1..i_{n}) and no joint torques (tau_*): drive gains are needed"
                     )))
                 }
-                Some(g) if g.len() != n => {
-                    return Err(input(format!(
-                        "{} drive gains given for {n} joints (i_1..i_{n})",
-                        g.len()
-                    )))
-                }
+                Some(g) if g.len() != n => return Err(input(format!("{} drive gains given for {n} joints (i_1..i_{n})", g.len()))),
                 Some(g) => {
                     if let Some(j) = g.iter().position(|v| !v.is_finite()) {
                         return Err(input(format!("drive gain of joint {} is not finite ({})", j + 1, g[j])));
@@ -199,17 +190,11 @@ impl ReplaySource {
 
         let rows = table.rows();
         if rows < 2 {
-            return Err(input(format!(
-                "{rows} data rows: a replay needs at least 2 samples (the period comes from t)"
-            )));
+            return Err(input(format!("{rows} data rows: a replay needs at least 2 samples (the period comes from t)")));
         }
         for r in 1..rows {
             if t[r] <= t[r - 1] {
-                return Err(table.error_at(
-                    r,
-                    "t",
-                    &format!("{} does not increase (previous row has {})", t[r], t[r - 1]),
-                ));
+                return Err(table.error_at(r, "t", &format!("{} does not increase (previous row has {})", t[r], t[r - 1])));
             }
         }
 
@@ -274,30 +259,19 @@ impl ReplaySource {
     }
 
     /// Builds a replay from messages read out of a recording; `name` stands for the file.
-    pub fn from_recorded(
-        name: &str,
-        messages: &[recording::RecordedMessage],
-        opts: &ReplayOptions,
-    ) -> Result<Self, DriveError> {
+    pub fn from_recorded(name: &str, messages: &[recording::RecordedMessage], opts: &ReplayOptions) -> Result<Self, DriveError> {
         let input = |msg: String| DriveError::Input(format!("{name}: {msg}"));
         let robot = match &opts.robot {
             Some(r) => r.clone(),
             None => {
-                let mut robots: Vec<&str> = messages
-                    .iter()
-                    .filter_map(|m| m.topic.strip_prefix("wf/")?.strip_suffix("/joint_state"))
-                    .collect();
+                let mut robots: Vec<&str> =
+                    messages.iter().filter_map(|m| m.topic.strip_prefix("wf/")?.strip_suffix("/joint_state")).collect();
                 robots.sort_unstable();
                 robots.dedup();
                 match robots.as_slice() {
                     [one] => one.to_string(),
                     [] => return Err(input("no wf/{robot}/joint_state messages".to_string())),
-                    many => {
-                        return Err(input(format!(
-                            "joint states of several robots ({}): choose one",
-                            many.join(", ")
-                        )))
-                    }
+                    many => return Err(input(format!("joint states of several robots ({}): choose one", many.join(", ")))),
                 }
             }
         };
@@ -311,8 +285,7 @@ impl ReplaySource {
             if m.schema_name != msg::Truth::NAME {
                 return Err(input(format!("{at}: schema {:?}, expected {}", m.schema_name, msg::Truth::NAME)));
             }
-            let truth = msg::Truth::decode(m.payload.as_slice())
-                .map_err(|e| input(format!("{at}: not a Truth: {e}")))?;
+            let truth = msg::Truth::decode(m.payload.as_slice()).map_err(|e| input(format!("{at}: not a Truth: {e}")))?;
             let seq = truth.header.as_ref().map_or(0, |h| h.seq);
             truths.insert(seq, truth);
         }
@@ -342,8 +315,7 @@ impl ReplaySource {
             if m.schema_name != msg::JointState::NAME {
                 return Err(input(format!("{at}: schema {:?}, expected {}", m.schema_name, msg::JointState::NAME)));
             }
-            let js = msg::JointState::decode(m.payload.as_slice())
-                .map_err(|e| input(format!("{at}: not a JointState: {e}")))?;
+            let js = msg::JointState::decode(m.payload.as_slice()).map_err(|e| input(format!("{at}: not a JointState: {e}")))?;
             let header = js.header.clone().unwrap_or_default();
             at = format!("{at} (seq {})", header.seq);
             let t = header.source_time;
@@ -362,10 +334,7 @@ impl ReplaySource {
                 }
                 if let Some(expected) = opts.expected_joints {
                     if expected != src.n {
-                        return Err(input(format!(
-                            "the recording has {} joints but the robot model has {expected}",
-                            src.n
-                        )));
+                        return Err(input(format!("the recording has {} joints but the robot model has {expected}", src.n)));
                     }
                 }
             }
@@ -385,9 +354,7 @@ impl ReplaySource {
             match shape {
                 None => shape = Some(this_shape),
                 Some(s) if s != this_shape => {
-                    return Err(input(format!(
-                        "{at}: current/q_cmd/qd_cmd present {this_shape:?}, earlier samples {s:?}"
-                    )))
+                    return Err(input(format!("{at}: current/q_cmd/qd_cmd present {this_shape:?}, earlier samples {s:?}")))
                 }
                 Some(_) => {}
             }
@@ -479,7 +446,13 @@ impl ReplaySource {
     /// Copies sample `k` into `out`, reusing its buffers.
     fn fill(&self, k: usize, out: &mut DriveSample) {
         let n = self.n;
-        let row = |v: &[f64]| -> std::ops::Range<usize> { if v.is_empty() { 0..0 } else { k * n..(k + 1) * n } };
+        let row = |v: &[f64]| -> std::ops::Range<usize> {
+            if v.is_empty() {
+                0..0
+            } else {
+                k * n..(k + 1) * n
+            }
+        };
         let copy = |dst: &mut Vec<f64>, src: &[f64]| {
             dst.clear();
             dst.extend_from_slice(&src[row(src)]);
@@ -552,9 +525,7 @@ impl DriveSource for ReplaySource {
 /// A family `prefix_1..prefix_n` must have exactly those members.
 fn check_family(name: &str, prefix: &str, idx: &[u64], n: usize) -> Result<(), DriveError> {
     if idx.first() == Some(&0) {
-        return Err(DriveError::Input(format!(
-            "{name}: column \"{prefix}_0\": column families are 1-based ({prefix}_1..{prefix}_{n})"
-        )));
+        return Err(DriveError::Input(format!("{name}: column \"{prefix}_0\": column families are 1-based ({prefix}_1..{prefix}_{n})")));
     }
     for j in 1..=n as u64 {
         if idx.binary_search(&j).is_err() {
@@ -562,9 +533,7 @@ fn check_family(name: &str, prefix: &str, idx: &[u64], n: usize) -> Result<(), D
         }
     }
     if let Some(&extra) = idx.iter().find(|&&j| j > n as u64) {
-        return Err(DriveError::Input(format!(
-            "{name}: column \"{prefix}_{extra}\" but the file has {n} joints (q_1..q_{n})"
-        )));
+        return Err(DriveError::Input(format!("{name}: column \"{prefix}_{extra}\" but the file has {n} joints (q_1..q_{n})")));
     }
     Ok(())
 }

@@ -67,12 +67,7 @@ impl LearnedDynamics {
         }
         if trees.target != Target::Unspecified && trees.target != mode.target() {
             let other = if mode == LearnedMode::Full { LearnedMode::Residual } else { LearnedMode::Full };
-            return Err(format!(
-                "{source}: target = {:?} was trained for --model {}, not {}",
-                trees.target,
-                other.name(),
-                mode.name()
-            ));
+            return Err(format!("{source}: target = {:?} was trained for --model {}, not {}", trees.target, other.name(), mode.name()));
         }
         Ok(LearnedDynamics { rigid: RigidBodyDynamics::new(robot), trees, mode, x: vec![0.0; 2 * n], y: vec![0.0; n] })
     }

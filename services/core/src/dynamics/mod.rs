@@ -5,16 +5,16 @@
 //! beside it); `ModelStage` wraps one with the velocity/acceleration filtering and input
 //! checks, allocation-free per step.
 
-pub mod rigid_body;
 pub mod gbt;
+pub mod rigid_body;
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use crate::filter::LowPass2;
 use crate::msg::{JointState, ModelSample, Pose};
 
-pub use rigid_body::RigidBodyDynamics;
 pub use gbt::{LearnedDynamics, LearnedMode};
+pub use rigid_body::RigidBodyDynamics;
 
 /// Model terms at one state, preallocated for `n` joints.
 #[derive(Debug, Clone)]
@@ -80,11 +80,7 @@ impl ModelStageConfig {
     /// every acceleration into a residual error (≈ lag · d/dt(M q̇)); the option stays
     /// for inputs whose q̇ is too noisy even for the model terms (C q̇, friction).
     pub fn for_rate(sample_hz: f64) -> Self {
-        ModelStageConfig {
-            sample_hz,
-            qd_cutoff_hz: None,
-            qdd_cutoff_hz: (0.04 * sample_hz).min(20.0),
-        }
+        ModelStageConfig { sample_hz, qd_cutoff_hz: None, qdd_cutoff_hz: (0.04 * sample_hz).min(20.0) }
     }
 }
 

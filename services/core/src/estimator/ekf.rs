@@ -641,8 +641,8 @@ impl Estimator for Ekf {
             && x.mass.len() == n * n
             && x.jacobian.len() == 6 * n
             && out.tau_ext.len() == n;
-        let finite = x.t.is_finite()
-            && [x.q, x.qd, x.tau, x.tau_model, x.beta, x.mass, x.jacobian].iter().all(|v| v.iter().all(|x| x.is_finite()));
+        let finite =
+            x.t.is_finite() && [x.q, x.qd, x.tau, x.tau_model, x.beta, x.mass, x.jacobian].iter().all(|v| v.iter().all(|x| x.is_finite()));
         if !lens_ok || !finite {
             // `EstimatorInput::from_model_sample` names the field; a direct caller gets NaN.
             if out.tau_ext.len() == n {
@@ -793,7 +793,6 @@ fn make_positive_definite(m: &mut DMatrix<f64>, chol: &mut DMatrix<f64>) -> bool
     }
     false
 }
-
 
 #[cfg(test)]
 mod tests {

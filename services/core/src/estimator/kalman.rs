@@ -266,7 +266,11 @@ impl KalmanFilter {
 
     /// Offset of the measured states in x: p, or s when integrating.
     fn meas_offset(&self) -> usize {
-        if self.integrate { self.n + 6 } else { 0 }
+        if self.integrate {
+            self.n + 6
+        } else {
+            0
+        }
     }
 
     pub fn variant(&self) -> KalmanVariant {
@@ -727,7 +731,8 @@ mod tests {
         let mut out = EstimatorOutput::new(n);
         for k in 0..3000 {
             let on = k >= 1000;
-            let tau: Vec<f64> = (0..n).map(|j| g[j] - if on { (0..6).map(|a| jac[a * n + j] * wrench[a]).sum::<f64>() } else { 0.0 }).collect();
+            let tau: Vec<f64> =
+                (0..n).map(|j| g[j] - if on { (0..6).map(|a| jac[a * n + j] * wrench[a]).sum::<f64>() } else { 0.0 }).collect();
             let x = EstimatorInput {
                 t: k as f64 * 1e-3,
                 q,
@@ -756,7 +761,9 @@ mod tests {
     /// factor gives the paper form's response time to a wrench step, on both arms.
     #[test]
     fn the_integrated_filter_responds_as_fast_as_the_paper_form() {
-        for (robot, q) in [("ur5", vec![0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]), ("panda", vec![0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])] {
+        for (robot, q) in
+            [("ur5", vec![0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]), ("panda", vec![0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])]
+        {
             let n = q.len();
             let paper = step_response_samples(robot, &q, KalmanFilter::new(KalmanVariant::Classical, n, 1000.0, None, false).unwrap());
             let integ = step_response_samples(robot, &q, KalmanFilter::new(KalmanVariant::Classical, n, 1000.0, None, true).unwrap());

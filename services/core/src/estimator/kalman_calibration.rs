@@ -193,7 +193,15 @@ pub struct FreeMotionSeries {
 /// Samples the stage rejects are skipped (counted in the error only if none is left).
 pub fn collect(name: &str, stage: &mut ModelStage, source: &mut dyn DriveSource) -> Result<FreeMotionSeries, String> {
     let n = stage.n_joints();
-    let mut s = FreeMotionSeries { name: name.to_string(), n, qd: vec![Vec::new(); n], tau: vec![Vec::new(); n], beta: vec![Vec::new(); n], p: vec![Vec::new(); n], ..Default::default() };
+    let mut s = FreeMotionSeries {
+        name: name.to_string(),
+        n,
+        qd: vec![Vec::new(); n],
+        tau: vec![Vec::new(); n],
+        beta: vec![Vec::new(); n],
+        p: vec![Vec::new(); n],
+        ..Default::default()
+    };
     let mut sample = DriveSample::with_joints(source.n_joints());
     let mut rejected = 0usize;
     while source.next_sample(&mut sample).map_err(|e| format!("{name}: {e}"))? {
@@ -231,7 +239,10 @@ pub fn collect(name: &str, stage: &mut ModelStage, source: &mut dyn DriveSource)
         s.jacobian.push(jac);
     }
     if s.t.len() < 10 {
-        return Err(format!("{name}: only {} usable samples ({rejected} rejected); a calibration needs a free-motion recording of a few seconds", s.t.len()));
+        return Err(format!(
+            "{name}: only {} usable samples ({rejected} rejected); a calibration needs a free-motion recording of a few seconds",
+            s.t.len()
+        ));
     }
     Ok(s)
 }

@@ -243,7 +243,19 @@ struct StartReference {
 impl StartReference {
     fn new(n: usize, window_s: f64) -> Self {
         let z = vec![0.0; n];
-        StartReference { window_s, active: false, t: 0.0, s0: 0.0, st: 0.0, stt: 0.0, c: z.clone(), sx: z.clone(), stx: z.clone(), a: z.clone(), shift: z }
+        StartReference {
+            window_s,
+            active: false,
+            t: 0.0,
+            s0: 0.0,
+            st: 0.0,
+            stt: 0.0,
+            c: z.clone(),
+            sx: z.clone(),
+            stx: z.clone(),
+            a: z.clone(),
+            shift: z,
+        }
     }
 
     fn start(&mut self, p: &[f64]) {

@@ -126,7 +126,12 @@ impl StictionDeadband {
     }
 
     /// As [`Self::wrap`], with the measured σ at rest of [`Self::with_rest_sigma`].
-    pub fn wrap_with(inner: Box<dyn Estimator>, friction: &[Friction], rest_sigma: &[Option<f64>], fraction: f64) -> Result<Box<dyn Estimator>, String> {
+    pub fn wrap_with(
+        inner: Box<dyn Estimator>,
+        friction: &[Friction],
+        rest_sigma: &[Option<f64>],
+        fraction: f64,
+    ) -> Result<Box<dyn Estimator>, String> {
         let any = fraction > 0.0 && friction.iter().any(|f| f.coulomb_pos > 0.0 || f.coulomb_neg > 0.0);
         if !any {
             if !(fraction.is_finite() && fraction >= 0.0) {

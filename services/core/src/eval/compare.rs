@@ -502,7 +502,10 @@ fn summarise(estimators: &[String], recordings: &[RecordingScores]) -> Vec<Summa
                 failed: recordings.len() - scored.len(),
                 f_rmse_mean: (!f.is_empty()).then(|| f.iter().sum::<f64>() / f.len() as f64),
                 beats_direct: has_direct.then(|| {
-                    scored.iter().filter(|(s, d)| matches!((s.f_rmse, d.as_ref().and_then(|d| d.f_rmse)), (Some(a), Some(b)) if a < b)).count()
+                    scored
+                        .iter()
+                        .filter(|(s, d)| matches!((s.f_rmse, d.as_ref().and_then(|d| d.f_rmse)), (Some(a), Some(b)) if a < b))
+                        .count()
                 }),
                 detected: scored.iter().filter_map(|(s, _)| s.detected).sum(),
                 collisions: scored.iter().filter_map(|(s, _)| s.collisions).sum(),
@@ -730,11 +733,18 @@ impl CompareReport {
                 Some(c) => format!("{} change(s): {c}", r.change_times.len()),
                 None => "no changes".into(),
             };
-            let _ = writeln!(s, "## `{}`\n\n{} rows; {}; {changes}\n", r.input.display(), r.rows, r.reference_words.as_deref().unwrap_or("no reference"));
+            let _ = writeln!(
+                s,
+                "## `{}`\n\n{} rows; {}; {changes}\n",
+                r.input.display(),
+                r.rows,
+                r.reference_words.as_deref().unwrap_or("no reference")
+            );
             // `|` inside a cell (|F|) would end it: escaped.
             let h: Vec<String> = headers(sensor).iter().map(|c| c.replace('|', "\\|")).collect();
             let _ = writeln!(s, "| {} |", h.join(" | "));
-            let _ = writeln!(s, "|{}|", h.iter().enumerate().map(|(k, _)| if k == 0 { "---" } else { "---:" }).collect::<Vec<_>>().join("|"));
+            let _ =
+                writeln!(s, "|{}|", h.iter().enumerate().map(|(k, _)| if k == 0 { "---" } else { "---:" }).collect::<Vec<_>>().join("|"));
             for e in r.estimators.iter().chain(&r.vendor) {
                 match &e.error {
                     Some(err) => {
@@ -780,7 +790,11 @@ impl fmt::Display for Costs {
             "cost per step [ns] — wall time around Estimator::step on this machine (varies between runs; not part of the reproducible table); timer overhead ≈ {} ns included",
             self.timer_overhead_ns
         )?;
-        writeln!(f, "  {:<10} {:<40} {:>6} {:>8} {:>8} {:>8} {:>9} {:>9}", "estimator", "recording", "joints", "steps", "median", "p99", "max", "mean")?;
+        writeln!(
+            f,
+            "  {:<10} {:<40} {:>6} {:>8} {:>8} {:>8} {:>9} {:>9}",
+            "estimator", "recording", "joints", "steps", "median", "p99", "max", "mean"
+        )?;
         let mut rows: Vec<&CostRow> = self.rows.iter().collect();
         // Grouped by estimator, in the order they were compared.
         let mut order: Vec<&str> = Vec::new();
@@ -816,7 +830,11 @@ impl Comparison {
         std::fs::create_dir_all(dir).map_err(|e| EvalError::Io { path: dir.to_path_buf(), source: e })?;
         let mut md = self.report.to_markdown();
         let _ = write!(md, "\n## Cost per step (machine-dependent, not reproducible)\n\n```\n{}```\n", self.costs);
-        let mut files = vec![("compare.json".to_string(), self.report.to_json()), ("compare.md".to_string(), md), ("cost.json".to_string(), self.costs.to_json())];
+        let mut files = vec![
+            ("compare.json".to_string(), self.report.to_json()),
+            ("compare.md".to_string(), md),
+            ("cost.json".to_string(), self.costs.to_json()),
+        ];
         files.extend(self.plots.iter().cloned());
         let mut out = Vec::new();
         for (name, text) in files {

@@ -32,12 +32,7 @@ impl Table {
     /// As [`Table::read`] from any reader; `path` only names the source in errors.
     pub fn from_reader<R: std::io::Read>(path: &Path, rdr: R, wanted: impl Fn(&str) -> bool) -> Result<Table, EvalError> {
         let mut reader = csv::ReaderBuilder::new().has_headers(true).flexible(false).trim(csv::Trim::All).from_reader(rdr);
-        let headers: Vec<String> = reader
-            .headers()
-            .map_err(|e| csv_error(path, &e))?
-            .iter()
-            .map(str::to_string)
-            .collect();
+        let headers: Vec<String> = reader.headers().map_err(|e| csv_error(path, &e))?.iter().map(str::to_string).collect();
         if headers.is_empty() || headers.iter().all(|h| h.is_empty()) {
             return Err(EvalError::Csv { path: path.to_path_buf(), line: 1, column: None, message: "no header row".into() });
         }

@@ -75,7 +75,8 @@ pub fn parse_sidecar(path: &Path, text: &str) -> Result<Sidecar, EvalError> {
     if let Some(iv) = v.get("contact_time_intervals_s") {
         let arr = iv.as_array().ok_or_else(|| bad("`contact_time_intervals_s` is not an array".into()))?;
         for (i, p) in arr.iter().enumerate() {
-            let pair = p.as_array().filter(|a| a.len() == 2).ok_or_else(|| bad(format!("`contact_time_intervals_s[{i}]` is not a pair")))?;
+            let pair =
+                p.as_array().filter(|a| a.len() == 2).ok_or_else(|| bad(format!("`contact_time_intervals_s[{i}]` is not a pair")))?;
             let what = format!("contact_time_intervals_s[{i}]");
             out.contact_intervals.push(Event { onset: num(&pair[0], &what)?, end: num(&pair[1], &what)? });
         }
@@ -221,10 +222,8 @@ pub fn detect_collisions(
         });
     }
     let in_event = |tk: f64| per_event.iter().any(|e| e.collision && tk >= e.onset && tk <= e.end + tolerance);
-    let false_alarms: Vec<f64> = (0..n)
-        .filter(|&k| collision[k] && (k == 0 || !collision[k - 1]) && !in_event(t[k]))
-        .map(|k| t[k])
-        .collect();
+    let false_alarms: Vec<f64> =
+        (0..n).filter(|&k| collision[k] && (k == 0 || !collision[k - 1]) && !in_event(t[k])).map(|k| t[k]).collect();
     let scored = per_event.iter().filter(|e| e.onset_observed && e.collision).count();
     let not_collisions = per_event.iter().filter(|e| !e.collision).count();
     let delays: Vec<f64> = per_event.iter().filter_map(|e| e.delay_s).collect();

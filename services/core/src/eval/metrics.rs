@@ -127,11 +127,7 @@ pub fn tare_offset(values: &[f64], n: usize) -> f64 {
 pub fn tared_norm(fx: &[f64], fy: &[f64], fz: &[f64], tare_n: usize) -> Vec<f64> {
     let off = |c: &[f64]| if tare_n == 0 { 0.0 } else { tare_offset(c, tare_n) };
     let (ox, oy, oz) = (off(fx), off(fy), off(fz));
-    fx.iter()
-        .zip(fy)
-        .zip(fz)
-        .map(|((x, y), z)| ((x - ox).powi(2) + (y - oy).powi(2) + (z - oz).powi(2)).sqrt())
-        .collect()
+    fx.iter().zip(fy).zip(fz).map(|((x, y), z)| ((x - ox).powi(2) + (y - oy).powi(2) + (z - oz).powi(2)).sqrt()).collect()
 }
 
 /// Euclidean norm per row of three columns (untared).

@@ -327,7 +327,12 @@ impl EvalReport {
         let fit = m.and_then(|m| Some((m.slope?, m.intercept?)));
         let label = match m {
             Some(Metrics { slope: Some(a), intercept: Some(b), r, .. }) => {
-                format!("fit: est = {a:.4}·truth {} {:.4} N{}", if *b < 0.0 { '-' } else { '+' }, b.abs(), r.map(|r| format!(", R = {r:.4}")).unwrap_or_default())
+                format!(
+                    "fit: est = {a:.4}·truth {} {:.4} N{}",
+                    if *b < 0.0 { '-' } else { '+' },
+                    b.abs(),
+                    r.map(|r| format!(", R = {r:.4}")).unwrap_or_default()
+                )
             }
             _ => String::new(),
         };
@@ -403,7 +408,12 @@ pub fn evaluate(input: &Path, estimate: &Path, opts: &EvalOptions) -> Result<Eva
 }
 
 /// [`evaluate`] on tables already read (and the sidecar, if any, with its path).
-pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events::Sidecar)>, opts: &EvalOptions) -> Result<EvalReport, EvalError> {
+pub fn evaluate_tables(
+    rec: &Table,
+    est: &Table,
+    sidecar: Option<(&Path, &events::Sidecar)>,
+    opts: &EvalOptions,
+) -> Result<EvalReport, EvalError> {
     opts.check()?;
     let mut warnings = Vec::new();
     let rt = rec.require("t")?;
@@ -655,7 +665,10 @@ pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events
     } else if let Some((name, ev)) = &events_found {
         (Some(format!("onsets and ends of the events ({name})")), ev.iter().flat_map(|e| [e.onset, e.end]).collect())
     } else if let Some(c) = channels.iter().find(|c| c.name == "|F|") {
-        (Some(format!("steps of the reference |F| of at least {} N", opts.min_step)), events::detect_steps(&t, &c.truth, opts.min_step.max(f64::MIN_POSITIVE), opts.change_window))
+        (
+            Some(format!("steps of the reference |F| of at least {} N", opts.min_step)),
+            events::detect_steps(&t, &c.truth, opts.min_step.max(f64::MIN_POSITIVE), opts.change_window),
+        )
     } else {
         (None, vec![])
     };
@@ -735,7 +748,8 @@ pub fn evaluate_tables(rec: &Table, est: &Table, sidecar: Option<(&Path, &events
 /// Every t finite; in the recording strictly increasing (the events and windows rely on
 /// order), in the estimate at least unique (matching relies on it).
 fn check_times(table: &Table, t: &[f64], increasing: bool) -> Result<(), EvalError> {
-    let err = |k: usize, message: String| EvalError::Csv { path: table.path.clone(), line: table.line(k), column: Some("t".into()), message };
+    let err =
+        |k: usize, message: String| EvalError::Csv { path: table.path.clone(), line: table.line(k), column: Some("t".into()), message };
     let mut seen = std::collections::HashSet::new();
     for (k, &v) in t.iter().enumerate() {
         if !v.is_finite() {

@@ -55,7 +55,8 @@ pub fn time_series_svg(title: &str, t: &[f64], panels: &[Panel], bands: &[(f64, 
         let (lo, hi) = widen(lo, hi, 0.05);
         let ymap = |v: f64| y0 + PANEL_H - (v - lo) / (hi - lo) * PANEL_H;
         let clip = format!("clip{p}");
-        let _ = writeln!(s, r#"<clipPath id="{clip}"><rect x="{LEFT:.1}" y="{y0:.1}" width="{plot_w:.1}" height="{PANEL_H:.1}"/></clipPath>"#);
+        let _ =
+            writeln!(s, r#"<clipPath id="{clip}"><rect x="{LEFT:.1}" y="{y0:.1}" width="{plot_w:.1}" height="{PANEL_H:.1}"/></clipPath>"#);
         let _ = writeln!(s, r##"<rect x="{LEFT:.1}" y="{y0:.1}" width="{plot_w:.1}" height="{PANEL_H:.1}" fill="white" stroke="#888"/>"##);
         for &(b0, b1) in bands {
             let (x0, x1) = (xmap(b0.max(t_lo)), xmap(b1.min(t_hi)));
@@ -69,25 +70,42 @@ pub fn time_series_svg(title: &str, t: &[f64], panels: &[Panel], bands: &[(f64, 
             let y = ymap(v);
             let _ = writeln!(s, r##"<line x1="{LEFT:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e4e4e4"/>"##, LEFT + plot_w);
             let _ = writeln!(s, r##"<line x1="{:.1}" y1="{y:.1}" x2="{LEFT:.1}" y2="{y:.1}" stroke="#444"/>"##, LEFT - 5.0);
-            let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}" font-size="11" text-anchor="end">{}</text>"#, LEFT - 8.0, y + 4.0, fmt_tick(v, ystep));
+            let _ = writeln!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}" font-size="11" text-anchor="end">{}</text>"#,
+                LEFT - 8.0,
+                y + 4.0,
+                fmt_tick(v, ystep)
+            );
         }
         for &v in &xticks {
             let x = xmap(v);
             let _ = writeln!(s, r##"<line x1="{x:.1}" y1="{y0:.1}" x2="{x:.1}" y2="{:.1}" stroke="#f0f0f0"/>"##, y0 + PANEL_H);
-            let _ = writeln!(s, r##"<line x1="{x:.1}" y1="{:.1}" x2="{x:.1}" y2="{:.1}" stroke="#444"/>"##, y0 + PANEL_H, y0 + PANEL_H + 5.0);
+            let _ =
+                writeln!(s, r##"<line x1="{x:.1}" y1="{:.1}" x2="{x:.1}" y2="{:.1}" stroke="#444"/>"##, y0 + PANEL_H, y0 + PANEL_H + 5.0);
             if p + 1 == panels.len() {
-                let _ = writeln!(s, r#"<text x="{x:.1}" y="{:.1}" font-size="11" text-anchor="middle">{}</text>"#, y0 + PANEL_H + 18.0, fmt_tick(v, xstep));
+                let _ = writeln!(
+                    s,
+                    r#"<text x="{x:.1}" y="{:.1}" font-size="11" text-anchor="middle">{}</text>"#,
+                    y0 + PANEL_H + 18.0,
+                    fmt_tick(v, xstep)
+                );
             }
         }
         let cy = y0 + PANEL_H / 2.0;
-        let _ = writeln!(s, r#"<text x="18" y="{cy:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 18 {cy:.1})">{}</text>"#, esc(&panel.y_label));
+        let _ = writeln!(
+            s,
+            r#"<text x="18" y="{cy:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 18 {cy:.1})">{}</text>"#,
+            esc(&panel.y_label)
+        );
         // Reverse: the reference (first) is drawn last, on top of a noisy estimate.
         for series in panel.series.iter().rev() {
             for seg in decimate(t, &series.values, MAX_BUCKETS) {
                 if seg.is_empty() {
                     continue;
                 }
-                let _ = write!(s, r#"<polyline clip-path="url(#{clip})" fill="none" stroke="{}" stroke-width="1.2" points=""#, series.color);
+                let _ =
+                    write!(s, r#"<polyline clip-path="url(#{clip})" fill="none" stroke="{}" stroke-width="1.2" points=""#, series.color);
                 for (x, y) in seg {
                     let _ = write!(s, "{:.1},{:.1} ", xmap(x), ymap(y));
                 }
@@ -102,12 +120,21 @@ pub fn time_series_svg(title: &str, t: &[f64], panels: &[Panel], bands: &[(f64, 
 
 /// Scatter of estimate (y) against truth (x) on equal axes, with the identity line and,
 /// when given, the fitted line estimate = slope·truth + intercept.
-pub fn scatter_svg(title: &str, x_label: &str, y_label: &str, truth: &[f64], est: &[f64], fit: Option<(f64, f64)>, fit_label: &str) -> String {
+pub fn scatter_svg(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    truth: &[f64],
+    est: &[f64],
+    fit: Option<(f64, f64)>,
+    fit_label: &str,
+) -> String {
     const SIZE: f64 = 600.0;
     const M: f64 = 70.0;
     let side = SIZE - 2.0 * M;
     let mut s = header(SIZE, SIZE);
-    let _ = writeln!(s, r#"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"#, SIZE / 2.0, esc(title));
+    let _ =
+        writeln!(s, r#"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"#, SIZE / 2.0, esc(title));
     let pairs: Vec<(f64, f64)> = truth.iter().zip(est).map(|(&a, &b)| (a, b)).filter(|(a, b)| a.is_finite() && b.is_finite()).collect();
     let (lo, hi) = range(pairs.iter().flat_map(|&(a, b)| [a, b]));
     let (lo, hi) = widen(lo, hi, 0.05);
@@ -126,11 +153,25 @@ pub fn scatter_svg(title: &str, x_label: &str, y_label: &str, truth: &[f64], est
         let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}" font-size="11" text-anchor="middle">{label}</text>"#, x0 + p, y1 + 18.0);
         let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}" font-size="11" text-anchor="end">{label}</text>"#, x0 - 8.0, y1 - p + 4.0);
     }
-    let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}" font-size="12" text-anchor="middle">{}</text>"#, x0 + side / 2.0, SIZE - 20.0, esc(x_label));
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="{:.1}" font-size="12" text-anchor="middle">{}</text>"#,
+        x0 + side / 2.0,
+        SIZE - 20.0,
+        esc(x_label)
+    );
     let cy = M + side / 2.0;
-    let _ = writeln!(s, r#"<text x="20" y="{cy:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 20 {cy:.1})">{}</text>"#, esc(y_label));
+    let _ = writeln!(
+        s,
+        r#"<text x="20" y="{cy:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 20 {cy:.1})">{}</text>"#,
+        esc(y_label)
+    );
     // Identity line: where a perfect estimate lies.
-    let _ = writeln!(s, r##"<line clip-path="url(#sc)" x1="{x0:.1}" y1="{y1:.1}" x2="{:.1}" y2="{M:.1}" stroke="#999" stroke-dasharray="5,4"/>"##, x0 + side);
+    let _ = writeln!(
+        s,
+        r##"<line clip-path="url(#sc)" x1="{x0:.1}" y1="{y1:.1}" x2="{:.1}" y2="{M:.1}" stroke="#999" stroke-dasharray="5,4"/>"##,
+        x0 + side
+    );
     // At most ~5000 points: enough to show the spread, small enough to open quickly.
     let stride = pairs.len().div_ceil(5000).max(1);
     let _ = writeln!(s, r#"<g fill="{ESTIMATE_COLOR}" fill-opacity="0.35" clip-path="url(#sc)">"#);
@@ -153,7 +194,12 @@ pub fn scatter_svg(title: &str, x_label: &str, y_label: &str, truth: &[f64], est
     for (i, (color, text, dashed)) in legend_items.iter().enumerate() {
         let y = M + 18.0 + 18.0 * i as f64;
         let dash = if *dashed { r#" stroke-dasharray="5,4""# } else { "" };
-        let _ = writeln!(s, r#"<line x1="{:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="{color}" stroke-width="1.6"{dash}/>"#, x0 + 10.0, x0 + 34.0);
+        let _ = writeln!(
+            s,
+            r#"<line x1="{:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="{color}" stroke-width="1.6"{dash}/>"#,
+            x0 + 10.0,
+            x0 + 34.0
+        );
         let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}" font-size="12">{}</text>"#, x0 + 40.0, y + 4.0, esc(text));
     }
     s.push_str("</svg>\n");
@@ -220,7 +266,15 @@ fn nice_step(raw: f64) -> f64 {
     }
     let mag = 10f64.powf(raw.log10().floor());
     let f = raw / mag;
-    let m = if f <= 1.0 { 1.0 } else if f <= 2.0 { 2.0 } else if f <= 5.0 { 5.0 } else { 10.0 };
+    let m = if f <= 1.0 {
+        1.0
+    } else if f <= 2.0 {
+        2.0
+    } else if f <= 5.0 {
+        5.0
+    } else {
+        10.0
+    };
     m * mag
 }
 

@@ -57,7 +57,11 @@ impl fmt::Display for EvalReport {
         }
         writeln!(f)?;
         if let (Some(m), Some(s)) = (r.moving, r.standing) {
-            writeln!(f, "  segments   moving {m} · standing still {s} (max |qd| above / at or below {} rad/s)", self.options.standstill_qd)?;
+            writeln!(
+                f,
+                "  segments   moving {m} · standing still {s} (max |qd| above / at or below {} rad/s)",
+                self.options.standstill_qd
+            )?;
         }
 
         for t in &self.tables {
@@ -66,7 +70,12 @@ impl fmt::Display for EvalReport {
             if t.segment != Segment::All && (r.moving == Some(0) || r.standing == Some(0)) {
                 if t.segment == Segment::Moving {
                     writeln!(f)?;
-                    writeln!(f, "{}: every scored row is {}; no separate moving / standing-still tables", t.source, if r.moving == Some(0) { "standing still" } else { "moving" })?;
+                    writeln!(
+                        f,
+                        "{}: every scored row is {}; no separate moving / standing-still tables",
+                        t.source,
+                        if r.moving == Some(0) { "standing still" } else { "moving" }
+                    )?;
                 }
                 continue;
             }
@@ -123,9 +132,18 @@ impl fmt::Display for EvalReport {
         if let Some(d) = &self.detection {
             writeln!(f)?;
             let limit = d.force_limit_n.filter(|l| *l > 0.0).map(|l| format!("; collisions: reference |F| > {l} N")).unwrap_or_default();
-            writeln!(f, "collision detection — events: {}; tolerance {} ms after an event's end{limit}", d.event_source, d.tolerance_s * 1e3)?;
+            writeln!(
+                f,
+                "collision detection — events: {}; tolerance {} ms after an event's end{limit}",
+                d.event_source,
+                d.tolerance_s * 1e3
+            )?;
             if !d.events.is_empty() {
-                writeln!(f, "  {:>5} {:>10} {:>10} {:>10} {:>16} {:>11}", "event", "onset [s]", "end [s]", "peak |F| [N]", "detected", "delay [ms]")?;
+                writeln!(
+                    f,
+                    "  {:>5} {:>10} {:>10} {:>10} {:>16} {:>11}",
+                    "event", "onset [s]", "end [s]", "peak |F| [N]", "detected", "delay [ms]"
+                )?;
                 for (i, e) in d.events.iter().enumerate() {
                     let det = if !e.collision {
                         "not a collision"
@@ -140,7 +158,15 @@ impl fmt::Display for EvalReport {
                     writeln!(f, "  {:>5} {:>10.4} {:>10.4} {:>12} {:>16} {:>11}", i + 1, e.onset, e.end, peak, det, ms(e.delay_s))?;
                 }
             }
-            write!(f, "  detected {}/{} · missed {} · not collisions {} · false alarms {}", d.detected, d.scored, d.missed, d.not_collisions, d.false_alarms.len())?;
+            write!(
+                f,
+                "  detected {}/{} · missed {} · not collisions {} · false alarms {}",
+                d.detected,
+                d.scored,
+                d.missed,
+                d.not_collisions,
+                d.false_alarms.len()
+            )?;
             if !d.false_alarms.is_empty() {
                 let shown: Vec<String> = d.false_alarms.iter().take(8).map(|t| format!("{t:.3}")).collect();
                 write!(f, " (at {} s{})", shown.join(", "), if d.false_alarms.len() > 8 { ", …" } else { "" })?;

@@ -97,11 +97,7 @@ pub fn body_vector(y: &Inertia) -> [f64; 10] {
 }
 
 pub fn body_from_vector(v: &[f64]) -> Inertia {
-    Inertia {
-        mass: v[0],
-        h: Vector3::new(v[1], v[2], v[3]),
-        i_o: Matrix3::new(v[4], v[5], v[6], v[5], v[7], v[8], v[6], v[8], v[9]),
-    }
+    Inertia { mass: v[0], h: Vector3::new(v[1], v[2], v[3]), i_o: Matrix3::new(v[4], v[5], v[6], v[5], v[7], v[8], v[6], v[8], v[9]) }
 }
 
 /// One free variable of the constrained problem.

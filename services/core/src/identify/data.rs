@@ -164,7 +164,15 @@ fn filtfilt(x: &mut [f64], cutoff_hz: f64, sample_hz: f64) -> Result<(), String>
 /// the same zero-phase low-pass at `cutoff_hz` (so currents and kinematics stay aligned),
 /// differentiates q̇ by central differences, drops `trim` periods of filter transient at
 /// each end (`trim_s` seconds), keeps every `decimate`-th sample, appends to `out`.
-pub fn prepare(rec: &Recording, file: usize, cutoff_hz: f64, trim_s: f64, decimate: usize, velocity_scale: f64, out: &mut Prepared) -> Result<(), String> {
+pub fn prepare(
+    rec: &Recording,
+    file: usize,
+    cutoff_hz: f64,
+    trim_s: f64,
+    decimate: usize,
+    velocity_scale: f64,
+    out: &mut Prepared,
+) -> Result<(), String> {
     let n = rec.n;
     out.n = n;
     if rec.len() < 3 {

@@ -303,14 +303,8 @@ fn accumulate(reg: &mut Regressor, layout: &Layout, prep: &Prepared, opts: &Iden
     for (f, &c) in free.iter().enumerate() {
         pos_of[c] = f;
     }
-    let mut nm = Normal {
-        g: vec![DMatrix::zeros(nf, nf); n],
-        rhs: vec![DVector::zeros(nf); n],
-        bb: vec![0.0; n],
-        count: vec![0; n],
-    };
-    let unit_index: Vec<Option<usize>> =
-        layout.kinds.iter().map(|k| reg.units.iter().position(|(u, _)| u == k)).collect();
+    let mut nm = Normal { g: vec![DMatrix::zeros(nf, nf); n], rhs: vec![DVector::zeros(nf); n], bb: vec![0.0; n], count: vec![0; n] };
+    let unit_index: Vec<Option<usize>> = layout.kinds.iter().map(|k| reg.units.iter().position(|(u, _)| u == k)).collect();
     let mut cols = DMatrix::zeros(reg.units.len(), n);
     let mut row = vec![0.0; layout.kinds.len()];
     let mut a = DVector::zeros(nf);
@@ -394,7 +388,9 @@ fn fit_torque_form(
         }
         for c in neg {
             match layout.kinds[c] {
-                Kind::Fric(j, p) => clamped.push(format!("joint {} {}", j + 1, ["coulomb_pos", "coulomb_neg", "viscous_pos", "viscous_neg"][p])),
+                Kind::Fric(j, p) => {
+                    clamped.push(format!("joint {} {}", j + 1, ["coulomb_pos", "coulomb_neg", "viscous_pos", "viscous_neg"][p]))
+                }
                 Kind::Armature(j) => clamped.push(format!("joint {} armature", j + 1)),
                 _ => {}
             }
@@ -873,14 +869,21 @@ pub fn evaluate(robot: &Robot, prep: &Prepared, names: &[String], min_speed: f64
     let files = per_file
         .into_iter()
         .zip(names)
-        .map(|((c, s), name)| FileResidual { name: name.clone(), samples: c, rms: s.iter().map(|v| (v / c.max(1) as f64).sqrt()).collect() })
+        .map(|((c, s), name)| FileResidual {
+            name: name.clone(),
+            samples: c,
+            rms: s.iter().map(|v| (v / c.max(1) as f64).sqrt()).collect(),
+        })
         .collect();
     (joints, files)
 }
 
 impl fmt::Display for IdentifyReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "identified parameters (residual = gain·current − model torque, N·m; fit rows: |qd_j| above the stick-slip threshold)")?;
+        writeln!(
+            f,
+            "identified parameters (residual = gain·current − model torque, N·m; fit rows: |qd_j| above the stick-slip threshold)"
+        )?;
         writeln!(
             f,
             "  {:<3} {:<20} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>8} {:>7} {:>9} {:>9}",
@@ -937,4 +940,3 @@ impl fmt::Display for IdentifyReport {
         Ok(())
     }
 }
-

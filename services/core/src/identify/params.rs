@@ -119,7 +119,14 @@ impl Params {
                 .joints
                 .iter()
                 .zip(&robot.model.armature)
-                .map(|(j, &a)| JointIdent { name: j.name.clone(), drive_gain: j.drive_gain, friction: j.friction, armature: (a != 0.0).then_some(a), residual_sigma: j.torque_sigma, rest_sigma: j.rest_torque_sigma })
+                .map(|(j, &a)| JointIdent {
+                    name: j.name.clone(),
+                    drive_gain: j.drive_gain,
+                    friction: j.friction,
+                    armature: (a != 0.0).then_some(a),
+                    residual_sigma: j.torque_sigma,
+                    rest_sigma: j.rest_torque_sigma,
+                })
                 .collect(),
             payload: robot.config.payload,
             bodies: Vec::new(),

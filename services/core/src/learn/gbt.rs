@@ -346,7 +346,14 @@ pub fn train(data: &Dataset<'_>, opts: &GbtOptions) -> Result<Ensemble, String> 
         cuts.push(quantile_cuts(&mut col, opts.max_bins));
     }
     let n_bins: Vec<usize> = cuts.iter().map(|c| c.len() + 1).collect();
-    let offset: Vec<usize> = n_bins.iter().scan(0, |s, &b| { let o = *s; *s += b; Some(o) }).collect();
+    let offset: Vec<usize> = n_bins
+        .iter()
+        .scan(0, |s, &b| {
+            let o = *s;
+            *s += b;
+            Some(o)
+        })
+        .collect();
     let total_bins: usize = n_bins.iter().sum();
     let mut bins = vec![0u16; m * d];
     for r in 0..m {

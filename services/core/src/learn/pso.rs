@@ -42,12 +42,7 @@ pub struct PsoResult {
 }
 
 /// Minimises `fitness` over the box [lower, upper]. A non-finite fitness counts as +∞.
-pub fn minimize(
-    lower: &[f64],
-    upper: &[f64],
-    o: &PsoOptions,
-    mut fitness: impl FnMut(&[f64]) -> f64,
-) -> Result<PsoResult, String> {
+pub fn minimize(lower: &[f64], upper: &[f64], o: &PsoOptions, mut fitness: impl FnMut(&[f64]) -> f64) -> Result<PsoResult, String> {
     let d = lower.len();
     if d == 0 || upper.len() != d {
         return Err(format!("pso: bounds of {} and {} values", lower.len(), upper.len()));
@@ -58,7 +53,10 @@ pub fn minimize(
     for k in 0..d {
         let (lo, hi) = (lower[k], upper[k]);
         if !(lo.is_finite() && hi.is_finite() && lo < hi) || (o.log_scale && lo <= 0.0) {
-            return Err(format!("pso: bound {k} is [{lo}, {hi}] (needs finite lo < hi{})", if o.log_scale { ", lo > 0 on a log scale" } else { "" }));
+            return Err(format!(
+                "pso: bound {k} is [{lo}, {hi}] (needs finite lo < hi{})",
+                if o.log_scale { ", lo > 0 on a log scale" } else { "" }
+            ));
         }
     }
     let to_search = |v: f64| if o.log_scale { v.log10() } else { v };
@@ -77,7 +75,11 @@ pub fn minimize(
         }
         *evaluations += 1;
         let f = fitness(point);
-        if f.is_finite() { f } else { f64::INFINITY }
+        if f.is_finite() {
+            f
+        } else {
+            f64::INFINITY
+        }
     };
     let mut evaluations = 0;
     let mut pbest = x.clone();

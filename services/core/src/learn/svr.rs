@@ -228,9 +228,17 @@ pub fn train_smo(x: &[f64], dim: usize, y: &[f64], o: &SmoOptions) -> Result<Smo
         let at_lower = beta[t] <= 0.0;
         let st = sign(t);
         if at_upper {
-            if st < 0.0 { ub = ub.min(yg) } else { lb = lb.max(yg) }
+            if st < 0.0 {
+                ub = ub.min(yg)
+            } else {
+                lb = lb.max(yg)
+            }
         } else if at_lower {
-            if st > 0.0 { ub = ub.min(yg) } else { lb = lb.max(yg) }
+            if st > 0.0 {
+                ub = ub.min(yg)
+            } else {
+                lb = lb.max(yg)
+            }
         } else {
             n_free += 1;
             sum_free += yg;
@@ -263,7 +271,11 @@ pub fn default_epsilon(y: &[f64]) -> f64 {
         v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
     };
     let e = (q(0.75) - q(0.25)) / 13.49;
-    if e > 1e-3 { e } else { 1e-3 }
+    if e > 1e-3 {
+        e
+    } else {
+        1e-3
+    }
 }
 
 /// Name and version of the model file format.
@@ -399,7 +411,9 @@ impl SvrModel {
         for (j, m) in self.joints.iter().enumerate() {
             let at = |f: &str| format!("joints[{j}].{f}");
             let finite = |f: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(format!("{}: {v} is not finite", at(f))) };
-            for (f, v) in [("c", m.c), ("gamma", m.gamma), ("epsilon", m.epsilon), ("y_mean", m.y_mean), ("y_std", m.y_std), ("bias", m.bias)] {
+            for (f, v) in
+                [("c", m.c), ("gamma", m.gamma), ("epsilon", m.epsilon), ("y_mean", m.y_mean), ("y_std", m.y_std), ("bias", m.bias)]
+            {
                 finite(f, v)?;
             }
             if m.gamma <= 0.0 {

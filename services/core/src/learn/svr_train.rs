@@ -195,8 +195,12 @@ impl TrainReport {
     /// 1-based, and their mean R), the figure paper 000's R is compared with.
     pub fn load_carrying_r(&self) -> Option<(Vec<usize>, f64)> {
         let top = self.joints.iter().map(|j| j.test.truth_sd).fold(0.0, f64::max);
-        let sel: Vec<(usize, f64)> =
-            self.joints.iter().filter(|j| top > 0.0 && j.test.truth_sd >= LOAD_SHARE * top).filter_map(|j| j.test.r.map(|r| (j.joint, r))).collect();
+        let sel: Vec<(usize, f64)> = self
+            .joints
+            .iter()
+            .filter(|j| top > 0.0 && j.test.truth_sd >= LOAD_SHARE * top)
+            .filter_map(|j| j.test.r.map(|r| (j.joint, r)))
+            .collect();
         (!sel.is_empty()).then(|| (sel.iter().map(|s| s.0).collect(), sel.iter().map(|s| s.1).sum::<f64>() / sel.len() as f64))
     }
 
@@ -264,18 +268,18 @@ pub fn train(
                 block = b;
                 to_val = rng.gen::<f64>() < o.validation_fraction;
             }
-            if to_val { val_pool.push((ri, k)) } else { fit_pool.push((ri, k)) }
+            if to_val {
+                val_pool.push((ri, k))
+            } else {
+                fit_pool.push((ri, k))
+            }
         }
     }
     for (ti, r) in test_recs.iter().enumerate() {
         test_rows.extend((0..r.rows()).map(|k| (train_recs.len() + ti, k)));
     }
     if fit_pool.len() < 10 || val_pool.is_empty() {
-        return Err(format!(
-            "svr train: {} fitting and {} validation rows; give longer recordings",
-            fit_pool.len(),
-            val_pool.len()
-        ));
+        return Err(format!("svr train: {} fitting and {} validation rows; give longer recordings", fit_pool.len(), val_pool.len()));
     }
     let mut fit = fit_pool.clone();
     fit.shuffle(&mut rng);
@@ -310,9 +314,8 @@ pub fn train(
             x_std[i] = if s > 0.0 { s } else { 1.0 };
         }
         let (y_mean, y_std) = mean_std(&y_fit);
-        let standardise = |x: &[f64]| -> Vec<f64> {
-            x.chunks_exact(D).flat_map(|r| (0..D).map(move |i| (r[i] - x_mean[i]) / x_std[i])).collect()
-        };
+        let standardise =
+            |x: &[f64]| -> Vec<f64> { x.chunks_exact(D).flat_map(|r| (0..D).map(move |i| (r[i] - x_mean[i]) / x_std[i])).collect() };
         let z_fit = standardise(&x_fit);
         let (x_val, y_val) = (xs(&val), ys(&val));
         let z_val = standardise(&x_val);

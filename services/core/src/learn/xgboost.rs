@@ -75,7 +75,10 @@ pub fn from_value(doc: &Value) -> Result<GbtModel, String> {
         return Err(format!("learner.gradient_booster.name: {booster:?}, only \"gbtree\" is supported"));
     }
     let mp = field(doc, "learner.learner_model_param")?;
-    let n_inputs = number(field(mp, "num_feature").map_err(|e| format!("learner.learner_model_param.{e}"))?, "learner.learner_model_param.num_feature")?;
+    let n_inputs = number(
+        field(mp, "num_feature").map_err(|e| format!("learner.learner_model_param.{e}"))?,
+        "learner.learner_model_param.num_feature",
+    )?;
     if !(n_inputs >= 1.0 && n_inputs.fract() == 0.0) {
         return Err(format!("learner.learner_model_param.num_feature: {n_inputs}"));
     }
@@ -84,7 +87,10 @@ pub fn from_value(doc: &Value) -> Result<GbtModel, String> {
         Some(v) => number(v, "learner.learner_model_param.num_target")?.max(1.0) as usize,
         None => 1,
     };
-    let base = base_scores(field(mp, "base_score").map_err(|e| format!("learner.learner_model_param.{e}"))?, "learner.learner_model_param.base_score")?;
+    let base = base_scores(
+        field(mp, "base_score").map_err(|e| format!("learner.learner_model_param.{e}"))?,
+        "learner.learner_model_param.base_score",
+    )?;
     let base: Vec<f64> = match base.len() {
         1 => vec![base[0]; n_targets],
         k if k == n_targets => base,

@@ -190,8 +190,7 @@ impl Robot {
                 if path.extension().and_then(|e| e.to_str()) != Some("toml") && !path.exists() {
                     return Err(ConfigError::UnknownSpec(spec.to_string()));
                 }
-                let text = std::fs::read_to_string(path)
-                    .map_err(|source| ConfigError::Io { file: spec.to_string(), source })?;
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: spec.to_string(), source })?;
                 let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
                 Robot::from_toml_str(&text, spec, Some(&dir))
             }
@@ -201,8 +200,7 @@ impl Robot {
     /// Parse a robot TOML. `file` names it in errors; relative URDF paths are resolved
     /// against `base_dir`, and against the compiled-in URDFs when `base_dir` is `None`.
     pub fn from_toml_str(text: &str, file: &str, base_dir: Option<&Path>) -> Result<Robot, ConfigError> {
-        let config: RobotConfig =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.to_string(), msg: e.to_string() })?;
+        let config: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.to_string(), msg: e.to_string() })?;
         let urdf_xml = resolve_urdf(&config.urdf, file, base_dir)?;
         let mut robot = Robot {
             model: Model::from_urdf_str(&urdf_xml, &config.tool_frame)
@@ -236,8 +234,7 @@ impl Robot {
             velocity_timing: VelocityTiming::default(),
         };
         let mut robot = Robot {
-            model: Model::from_urdf_str(xml, tool_frame)
-                .map_err(|source| ConfigError::Model { file: file.to_string(), source })?,
+            model: Model::from_urdf_str(xml, tool_frame).map_err(|source| ConfigError::Model { file: file.to_string(), source })?,
             config,
             source: file.to_string(),
             urdf_xml: xml.to_string(),
@@ -293,7 +290,13 @@ impl Robot {
             if lo.is_nan() || hi.is_nan() || lo > hi {
                 return Err(field_err(f("position_min"), format!("position_min {lo} > position_max {hi}")));
             }
-            for (name, v) in [("velocity_limit", jp.velocity_limit), ("current_limit", jp.current_limit), ("torque_limit", jp.torque_limit), ("torque_sigma", jp.torque_sigma), ("rest_torque_sigma", jp.rest_torque_sigma)] {
+            for (name, v) in [
+                ("velocity_limit", jp.velocity_limit),
+                ("current_limit", jp.current_limit),
+                ("torque_limit", jp.torque_limit),
+                ("torque_sigma", jp.torque_sigma),
+                ("rest_torque_sigma", jp.rest_torque_sigma),
+            ] {
                 if let Some(v) = v {
                     if !v.is_finite() || v <= 0.0 {
                         return Err(field_err(f(name), format!("{v} must be finite and > 0")));
@@ -334,10 +337,7 @@ fn resolve_urdf(urdf: &str, file: &str, base_dir: Option<&Path>) -> Result<Strin
         BUILTIN_URDFS.iter().find(|(n, _)| *n == name).map(|(_, x)| x.to_string()).ok_or_else(|| ConfigError::Field {
             file: file.to_string(),
             field: "urdf".into(),
-            msg: format!(
-                "no built-in URDF `{name}` (built-in: {})",
-                BUILTIN_URDFS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
-            ),
+            msg: format!("no built-in URDF `{name}` (built-in: {})", BUILTIN_URDFS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")),
         })
     };
     if let Some(name) = urdf.strip_prefix("builtin:") {

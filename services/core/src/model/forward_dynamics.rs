@@ -67,4 +67,3 @@ fn solve_from_tmp<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f64]) 
     }
     &data.ddq
 }
-

@@ -27,10 +27,10 @@ pub mod rnea;
 pub mod spatial;
 pub mod urdf;
 
-pub use forward_dynamics::{forward_dynamics, forward_dynamics_with_external};
 pub use config::{ConfigError, JointParams, Robot, RobotConfig, VelocityTiming, PRESETS};
 pub use coriolis::{coriolis_matrix, coriolis_transpose_times_qd};
 pub use crba::crba;
+pub use forward_dynamics::{forward_dynamics, forward_dynamics_with_external};
 pub use friction::{friction_torque, Friction, Sigmoid};
 pub use jacobian::{frame_jacobian, tool_jacobian};
 pub use kinematics::{forward_kinematics, frame_placement, tool_pose};
@@ -86,9 +86,7 @@ pub enum ModelError {
     Invalid { kind: &'static str, name: String, msg: String },
     #[error("unknown tool frame `{0}` (not a link of the URDF)")]
     UnknownToolFrame(String),
-    #[error(
-        "URDF is not a serial chain to `{tool}`: joint `{joint}` branches off link `{link}` and carries {mass} kg off the chain"
-    )]
+    #[error("URDF is not a serial chain to `{tool}`: joint `{joint}` branches off link `{link}` and carries {mass} kg off the chain")]
     Branching { tool: String, joint: String, link: String, mass: f64 },
     #[error("URDF structure: {0}")]
     Structure(String),
@@ -177,15 +175,10 @@ impl Model {
         }
         let frame = &self.frames[self.tool_frame];
         let Some(body) = frame.parent_joint else {
-            return Err(ModelError::Payload(format!(
-                "tool frame `{}` is fixed to the base; a payload there has no effect",
-                frame.name
-            )));
+            return Err(ModelError::Payload(format!("tool frame `{}` is fixed to the base; a payload there has no effect", frame.name)));
         };
         let i = payload.inertia;
-        let i_com = Matrix3::new(
-            i[0][0], i[0][1], i[0][2], i[1][0], i[1][1], i[1][2], i[2][0], i[2][1], i[2][2],
-        );
+        let i_com = Matrix3::new(i[0][0], i[0][1], i[0][2], i[1][0], i[1][1], i[1][2], i[2][0], i[2][1], i[2][2]);
         let y_tool = Inertia::from_mass_com_inertia(payload.mass, Vector3::from(payload.com), i_com);
         let mut m = self.clone();
         m.inertias[body] = m.inertias[body].add(&frame.placement.act_inertia(&y_tool));
@@ -197,17 +190,10 @@ impl Model {
     /// `nv`, each factor finite and ≥ 0.
     pub fn with_scaled_link_masses(&self, factors: &[f64]) -> Result<Model, ModelError> {
         if factors.len() != self.nv {
-            return Err(ModelError::Scaling(format!(
-                "{} factors given for {} moving bodies",
-                factors.len(),
-                self.nv
-            )));
+            return Err(ModelError::Scaling(format!("{} factors given for {} moving bodies", factors.len(), self.nv)));
         }
         if let Some((i, f)) = factors.iter().enumerate().find(|(_, f)| !f.is_finite() || **f < 0.0) {
-            return Err(ModelError::Scaling(format!(
-                "factor {f} for body of joint `{}` must be finite and >= 0",
-                self.joint_names[i]
-            )));
+            return Err(ModelError::Scaling(format!("factor {f} for body of joint `{}` must be finite and >= 0", self.joint_names[i])));
         }
         let mut m = self.clone();
         for (y, f) in m.inertias.iter_mut().zip(factors) {
@@ -295,10 +281,9 @@ impl Data {
 pub(crate) fn joint_motion(model: &Model, i: usize, q: f64) -> (SE3, Motion) {
     let u = model.axes[i];
     match model.joint_types[i] {
-        JointType::Revolute | JointType::Continuous => (
-            SE3::new(spatial::axis_angle(&u, q), Vector3::zeros()),
-            Motion::new(Vector3::zeros(), u),
-        ),
+        JointType::Revolute | JointType::Continuous => {
+            (SE3::new(spatial::axis_angle(&u, q), Vector3::zeros()), Motion::new(Vector3::zeros(), u))
+        }
         JointType::Prismatic => (SE3::new(Matrix3::identity(), u * q), Motion::new(u, Vector3::zeros())),
     }
 }

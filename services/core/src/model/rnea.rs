@@ -36,10 +36,7 @@ fn rnea_pass(model: &Model, data: &mut Data, q: &[f64], qd: Option<&[f64]>, qdd:
         };
         let vj = s.scale(qd.map_or(0.0, |v| v[i]));
         let v = li.act_inv_motion(&v_parent).add(&vj);
-        let a = li
-            .act_inv_motion(&a_parent)
-            .add(&s.scale(qdd.map_or(0.0, |v| v[i])))
-            .add(&v.cross_motion(&vj));
+        let a = li.act_inv_motion(&a_parent).add(&s.scale(qdd.map_or(0.0, |v| v[i]))).add(&v.cross_motion(&vj));
         let y = &model.inertias[i];
         data.f[i] = y.mul_motion(&a).add(&v.cross_force(&y.mul_motion(&v)));
         data.v[i] = v;
@@ -64,14 +61,7 @@ pub fn rnea<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f64], qdd: &
 
 /// Motor torque needed for `q̈` while the environment applies `tau_ext` at the joints:
 /// `τ = rnea(q, q̇, q̈) − τ_ext` into `data.tau`.
-pub fn rnea_with_external<'a>(
-    model: &Model,
-    data: &'a mut Data,
-    q: &[f64],
-    qd: &[f64],
-    qdd: &[f64],
-    tau_ext: &[f64],
-) -> &'a DVector<f64> {
+pub fn rnea_with_external<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f64], qdd: &[f64], tau_ext: &[f64]) -> &'a DVector<f64> {
     check_len("tau_ext", tau_ext, model.nv);
     rnea_pass(model, data, q, Some(qd), Some(qdd), true);
     for (t, e) in data.tau.iter_mut().zip(tau_ext) {

@@ -143,18 +143,12 @@ impl Motion {
     /// Motion cross product `self × m`.
     #[inline]
     pub fn cross_motion(&self, m: &Motion) -> Motion {
-        Motion {
-            lin: self.ang.cross(&m.lin) + self.lin.cross(&m.ang),
-            ang: self.ang.cross(&m.ang),
-        }
+        Motion { lin: self.ang.cross(&m.lin) + self.lin.cross(&m.ang), ang: self.ang.cross(&m.ang) }
     }
     /// Force cross product `self ×* f`.
     #[inline]
     pub fn cross_force(&self, f: &Force) -> Force {
-        Force {
-            lin: self.ang.cross(&f.lin),
-            ang: self.ang.cross(&f.ang) + self.lin.cross(&f.lin),
-        }
+        Force { lin: self.ang.cross(&f.lin), ang: self.ang.cross(&f.ang) + self.lin.cross(&f.lin) }
     }
     /// Power pairing `self · f`.
     #[inline]
@@ -241,10 +235,7 @@ impl Inertia {
     /// `I · m` → momentum (a force-like quantity).
     #[inline]
     pub fn mul_motion(&self, m: &Motion) -> Force {
-        Force {
-            lin: m.lin * self.mass - self.h.cross(&m.ang),
-            ang: self.i_o * m.ang + self.h.cross(&m.lin),
-        }
+        Force { lin: m.lin * self.mass - self.h.cross(&m.ang), ang: self.i_o * m.ang + self.h.cross(&m.lin) }
     }
     /// 6×6 matrix acting on `[v; w]`.
     pub fn to_matrix6(&self) -> Matrix6<f64> {

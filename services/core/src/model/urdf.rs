@@ -38,11 +38,7 @@ fn check_link(link: &urdf_rs::Link) -> Result<(), ModelError> {
         return Err(nf("inertia"));
     }
     if i.mass.value < 0.0 {
-        return Err(ModelError::Invalid {
-            kind: "link",
-            name: link.name.clone(),
-            msg: format!("mass {} is negative", i.mass.value),
-        });
+        return Err(ModelError::Invalid { kind: "link", name: link.name.clone(), msg: format!("mass {} is negative", i.mass.value) });
     }
     Ok(())
 }
@@ -89,10 +85,7 @@ impl<'a> Tree<'a> {
     /// Total mass of a link and everything below it.
     fn subtree_mass(&self, link: usize) -> f64 {
         let own = self.robot.links[link].inertial.mass.value;
-        own + self.child_joints[link]
-            .iter()
-            .map(|&j| self.subtree_mass(self.link(&self.robot.joints[j].child.link)))
-            .sum::<f64>()
+        own + self.child_joints[link].iter().map(|&j| self.subtree_mass(self.link(&self.robot.joints[j].child.link))).sum::<f64>()
     }
 }
 
@@ -108,14 +101,7 @@ impl<'a> Builder<'a> {
     /// Merge `link` (placed at `x` in the current body) into body `body`, add its frame,
     /// then merge its fixed off-chain children, skipping the joint `skip` (the chain's
     /// next joint).
-    fn merge_link(
-        &mut self,
-        tree: &Tree,
-        link: usize,
-        body: Option<usize>,
-        x: SE3,
-        skip: Option<usize>,
-    ) -> Result<(), ModelError> {
+    fn merge_link(&mut self, tree: &Tree, link: usize, body: Option<usize>, x: SE3, skip: Option<usize>) -> Result<(), ModelError> {
         let l = &tree.robot.links[link];
         let y = x.act_inertia(&link_inertia(l));
         match body {
@@ -190,8 +176,7 @@ pub(crate) fn build_model(xml: &str, tool_frame: &str) -> Result<Model, ModelErr
     }
     let tree = Tree { robot: &robot, link_by_name, parent_joint, child_joints };
 
-    let tool_link =
-        *tree.link_by_name.get(tool_frame).ok_or_else(|| ModelError::UnknownToolFrame(tool_frame.to_string()))?;
+    let tool_link = *tree.link_by_name.get(tool_frame).ok_or_else(|| ModelError::UnknownToolFrame(tool_frame.to_string()))?;
 
     // Walk tool → root; a cycle would never reach a root, so bound the walk.
     let mut chain_joints = Vec::new();
@@ -264,11 +249,7 @@ pub(crate) fn build_model(xml: &str, tool_frame: &str) -> Result<Model, ModelErr
                 let a = Vector3::from(joint.axis.xyz.0);
                 let norm = a.norm();
                 if !(norm > 1e-12) {
-                    return Err(ModelError::Invalid {
-                        kind: "joint",
-                        name: joint.name.clone(),
-                        msg: "axis is zero".into(),
-                    });
+                    return Err(ModelError::Invalid { kind: "joint", name: joint.name.clone(), msg: "axis is zero".into() });
                 }
                 let i = names.len();
                 names.push(joint.name.clone());

@@ -8,7 +8,9 @@
 
 use std::fmt::Write as _;
 
-use crate::msg::{ActiveEstimator, ExternalTorque, SafetyEvent, SwitchKind, SafetyMode, SafetyState, StopAck, StopCause, StopCommand, Wrench};
+use crate::msg::{
+    ActiveEstimator, ExternalTorque, SafetyEvent, SafetyMode, SafetyState, StopAck, StopCause, StopCommand, SwitchKind, Wrench,
+};
 use crate::seq::{SeqCheck, SeqTracker};
 
 use super::body_regions::{self, DEFAULT_REGION};
@@ -74,8 +76,8 @@ pub fn default_required_stages() -> Vec<String> {
 impl MonitorConfig {
     /// The force limit of a body region of paper 003's Table 6.
     pub fn with_region(mut self, name: &str) -> Result<Self, String> {
-        let r = body_regions::region(name)
-            .ok_or_else(|| format!("unknown body region {name:?} (known: {})", body_regions::region_names()))?;
+        let r =
+            body_regions::region(name).ok_or_else(|| format!("unknown body region {name:?} (known: {})", body_regions::region_names()))?;
         self.collision.force_limit_n = r.force_limit_n();
         self.region = r.name.to_string();
         Ok(self)
@@ -447,11 +449,8 @@ impl SafetyMonitor {
         if a.kind != SwitchKind::Lost as i32 {
             return None;
         }
-        let detail = format!(
-            "active estimator {} lost and no healthy standby: {}",
-            if a.previous.is_empty() { "?" } else { &a.previous },
-            a.detail
-        );
+        let detail =
+            format!("active estimator {} lost and no healthy standby: {}", if a.previous.is_empty() { "?" } else { &a.previous }, a.detail);
         self.estimator_lost = Some(detail.clone());
         let seq = self.last_seq;
         self.trip(now, StopCause::StageLost, seq, &[], |d| d.push_str(&detail))
@@ -674,14 +673,7 @@ impl SafetyMonitor {
     /// Latches a stop unless one is latched already (the first cause is the one that
     /// counts; later ones do not make new stops). The detail is only formatted here, so
     /// the per-sample path does not allocate.
-    fn trip(
-        &mut self,
-        now: Now,
-        cause: StopCause,
-        seq: u64,
-        values: &[f64],
-        detail: impl FnOnce(&mut String),
-    ) -> Option<SafetyEvent> {
+    fn trip(&mut self, now: Now, cause: StopCause, seq: u64, values: &[f64], detail: impl FnOnce(&mut String)) -> Option<SafetyEvent> {
         if self.stopped {
             return None;
         }

@@ -26,27 +26,12 @@ pub struct PositionLoop {
 }
 
 impl PositionLoop {
-    pub fn new(
-        nominal: &Model,
-        kp: Vec<f64>,
-        kd: Vec<f64>,
-        torque_limit: Vec<f64>,
-        gravity_compensation: bool,
-        enabled: bool,
-    ) -> Self {
+    pub fn new(nominal: &Model, kp: Vec<f64>, kd: Vec<f64>, torque_limit: Vec<f64>, gravity_compensation: bool, enabled: bool) -> Self {
         PositionLoop { kp, kd, torque_limit, gravity_compensation, enabled, nominal_data: Data::new(nominal) }
     }
 
     /// Writes the motor torque into `out`. Returns whether any joint saturated.
-    pub fn torque(
-        &mut self,
-        nominal: &Model,
-        q_enc: &[f64],
-        qd: &[f64],
-        q_target: &[f64],
-        qd_target: &[f64],
-        out: &mut [f64],
-    ) -> bool {
+    pub fn torque(&mut self, nominal: &Model, q_enc: &[f64], qd: &[f64], q_target: &[f64], qd_target: &[f64], out: &mut [f64]) -> bool {
         if !self.enabled {
             out.fill(0.0);
             return false;

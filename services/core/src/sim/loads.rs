@@ -19,10 +19,28 @@ pub(crate) enum Site {
 
 #[derive(Debug, Clone)]
 pub(crate) enum Kind {
-    Wrench { wrench: [f64; 6], ramp_s: f64 },
-    Sine { axis: usize, amplitude: f64, omega: f64, phase: f64, offset: f64 },
-    Pulse { peak: f64, duration_s: f64, dir: Vector3<f64>, site: Site },
-    Push { force: Vector3<f64>, ramp_s: f64, site: Site },
+    Wrench {
+        wrench: [f64; 6],
+        ramp_s: f64,
+    },
+    Sine {
+        axis: usize,
+        amplitude: f64,
+        omega: f64,
+        phase: f64,
+        offset: f64,
+    },
+    Pulse {
+        peak: f64,
+        duration_s: f64,
+        dir: Vector3<f64>,
+        site: Site,
+    },
+    Push {
+        force: Vector3<f64>,
+        ramp_s: f64,
+        site: Site,
+    },
     Plane {
         point: Vector3<f64>,
         normal: Vector3<f64>,
@@ -92,11 +110,9 @@ pub(crate) fn resolve(model: &Model, loads: &[Load], home_tool: Vector3<f64>) ->
                 dir: Vector3::from(*direction) / norm3(direction),
                 site: site(model, frame.as_deref(), i)?,
             },
-            Load::LinkPush { frame, force, ramp_s, .. } => Kind::Push {
-                force: Vector3::from(*force),
-                ramp_s: *ramp_s,
-                site: site(model, Some(frame.as_str()), i)?,
-            },
+            Load::LinkPush { frame, force, ramp_s, .. } => {
+                Kind::Push { force: Vector3::from(*force), ramp_s: *ramp_s, site: site(model, Some(frame.as_str()), i)? }
+            }
             Load::ContactPlane { point, home_offset, normal, stiffness, damping, friction, slip_velocity, .. } => {
                 let point = match (point, home_offset) {
                     (Some(p), _) => Vector3::from(*p),
@@ -136,25 +152,11 @@ pub(crate) struct LoadEval {
 
 impl LoadEval {
     pub fn new(n: usize) -> Self {
-        LoadEval {
-            wrench: [0.0; 6],
-            tau_ext: vec![0.0; n],
-            contact: false,
-            j_tool: DMatrix::zeros(6, n),
-            j_link: DMatrix::zeros(6, n),
-        }
+        LoadEval { wrench: [0.0; 6], tau_ext: vec![0.0; n], contact: false, j_tool: DMatrix::zeros(6, n), j_link: DMatrix::zeros(6, n) }
     }
 
     /// Evaluates every active load at time `t` and state (q, q̇) of `model`.
-    pub fn evaluate(
-        &mut self,
-        model: &Model,
-        data: &mut crate::model::Data,
-        loads: &[ResolvedLoad],
-        t: f64,
-        q: &[f64],
-        qd: &[f64],
-    ) {
+    pub fn evaluate(&mut self, model: &Model, data: &mut crate::model::Data, loads: &[ResolvedLoad], t: f64, q: &[f64], qd: &[f64]) {
         self.wrench = [0.0; 6];
         self.tau_ext.fill(0.0);
         self.contact = false;

@@ -38,9 +38,7 @@ use rand_distr::StandardNormal;
 pub use scenario::{Axis, DriveSettings, Load, Mismatch, PerJoint, Scenario, Sensors, TorqueSignal, Trajectory};
 
 use crate::drive::{DriveError, DriveSample, DriveSource, TruthSample};
-use crate::model::{
-    crba, forward_kinematics, frame_placement, nonlinear_effects, rnea, Data, Friction, Model, Payload, Robot,
-};
+use crate::model::{crba, forward_kinematics, frame_placement, nonlinear_effects, rnea, Data, Friction, Model, Payload, Robot};
 use crate::msg::TorqueSource;
 use drive_loop::PositionLoop;
 use loads::{Kind, LoadEval, ResolvedLoad};
@@ -154,7 +152,6 @@ fn smoothstep(t: f64, ramp: f64) -> (f64, f64) {
     (x * x * (3.0 - 2.0 * x), ds)
 }
 
-
 impl Simulator {
     /// Loads the scenario's robot preset and builds the simulator.
     pub fn from_scenario(scenario: Scenario) -> Result<Simulator, DriveError> {
@@ -179,8 +176,7 @@ impl Simulator {
 
         // Which joints are "big": the noise and friction defaults differ (0.05 / 0.02 N·m
         // as in the shared MuJoCo recordings).
-        let limits: Vec<f64> =
-            robot.config.joints.iter().map(|j| j.torque_limit.unwrap_or(f64::INFINITY)).collect();
+        let limits: Vec<f64> = robot.config.joints.iter().map(|j| j.torque_limit.unwrap_or(f64::INFINITY)).collect();
         let max_lim = limits.iter().cloned().filter(|l| l.is_finite()).fold(0.0, f64::max);
         let big: Vec<bool> = limits.iter().map(|l| !l.is_finite() || max_lim == 0.0 || *l >= 0.5 * max_lim).collect();
         let by_class = |b: f64, w: f64| big.iter().map(|&x| if x { b } else { w }).collect::<Vec<f64>>();
@@ -293,12 +289,9 @@ impl Simulator {
         let s = &scenario.sensors;
         let tau_sigma = resolve(&s.tau_noise, "sensors.tau_noise", by_class(0.05, 0.02)).map_err(err)?;
         nonneg("sensors.tau_noise", &tau_sigma).map_err(err)?;
-        let current_sigma = resolve(
-            &s.current_noise,
-            "sensors.current_noise",
-            tau_sigma.iter().zip(&nominal_gain).map(|(s, g)| s / g.abs()).collect(),
-        )
-        .map_err(err)?;
+        let current_sigma =
+            resolve(&s.current_noise, "sensors.current_noise", tau_sigma.iter().zip(&nominal_gain).map(|(s, g)| s / g.abs()).collect())
+                .map_err(err)?;
         nonneg("sensors.current_noise", &current_sigma).map_err(err)?;
         let enc_res: Vec<f64> = (0..n)
             .map(|i| {
@@ -538,14 +531,7 @@ impl Simulator {
     /// the truth over the period.
     fn advance(&mut self) -> Result<(), DriveError> {
         self.update_target();
-        self.saturated = self.drive.torque(
-            &self.nominal,
-            &self.q_enc,
-            &self.qd,
-            &self.target_q,
-            &self.target_qd,
-            &mut self.tau_motor,
-        );
+        self.saturated = self.drive.torque(&self.nominal, &self.q_enc, &self.qd, &self.target_q, &self.target_qd, &mut self.tau_motor);
         self.truth_wrench = [0.0; 6];
         self.truth_tau.fill(0.0);
         self.truth_contact = false;

@@ -39,9 +39,7 @@ impl PerJoint {
         let v = match self {
             PerJoint::All(x) => vec![*x; n],
             PerJoint::Each(v) if v.len() == n => v.clone(),
-            PerJoint::Each(v) => {
-                return Err(format!("{field} has {} values, the robot has {n} joints", v.len()))
-            }
+            PerJoint::Each(v) => return Err(format!("{field} has {} values, the robot has {n} joints", v.len())),
         };
         crate::msg::check_finite(field, &v)?;
         Ok(v)
@@ -118,14 +116,7 @@ pub struct DriveSettings {
 
 impl Default for DriveSettings {
     fn default() -> Self {
-        DriveSettings {
-            enabled: true,
-            kp: None,
-            kd: None,
-            gravity_compensation: true,
-            torque_limit: None,
-            armature: PerJoint::All(0.0),
-        }
+        DriveSettings { enabled: true, kp: None, kd: None, gravity_compensation: true, torque_limit: None, armature: PerJoint::All(0.0) }
     }
 }
 
@@ -169,13 +160,7 @@ pub struct Trajectory {
 
 impl Default for Trajectory {
     fn default() -> Self {
-        Trajectory {
-            home: None,
-            amplitude: PerJoint::All(0.0),
-            frequency_hz: PerJoint::All(0.0),
-            phase: PerJoint::All(0.0),
-            ramp_s: 1.0,
-        }
+        Trajectory { home: None, amplitude: PerJoint::All(0.0), frequency_hz: PerJoint::All(0.0), phase: PerJoint::All(0.0), ramp_s: 1.0 }
     }
 }
 
@@ -224,48 +209,17 @@ fn default_normal() -> [f64; 3] {
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Load {
     /// Constant wrench at the tool, reached over `ramp_s` (0 = a true step).
-    ToolWrenchStep {
-        wrench: [f64; 6],
-        start_s: f64,
-        end_s: Option<f64>,
-        ramp_s: f64,
-    },
+    ToolWrenchStep { wrench: [f64; 6], start_s: f64, end_s: Option<f64>, ramp_s: f64 },
     /// One wrench component `offset + amplitude·sin(2πf(t − start) + phase)` at the tool.
-    ToolWrenchSine {
-        axis: Axis,
-        amplitude: f64,
-        frequency_hz: f64,
-        phase: f64,
-        offset: f64,
-        start_s: f64,
-        end_s: Option<f64>,
-    },
+    ToolWrenchSine { axis: Axis, amplitude: f64, frequency_hz: f64, phase: f64, offset: f64, start_s: f64, end_s: Option<f64> },
     /// A short collision: half-sine force of `peak` N over `duration_s` along
     /// `direction`, at the tool origin or at the origin of link frame `frame`.
-    Pulse {
-        peak: f64,
-        duration_s: f64,
-        direction: [f64; 3],
-        start_s: f64,
-        frame: Option<String>,
-    },
+    Pulse { peak: f64, duration_s: f64, direction: [f64; 3], start_s: f64, frame: Option<String> },
     /// A rigid mass attached to the tool (in the TRUE model, so its inertia acts too).
     /// `com` in the tool frame, `inertia` about the com in tool axes (default a point mass).
-    Payload {
-        mass: f64,
-        com: [f64; 3],
-        inertia: [[f64; 3]; 3],
-        start_s: f64,
-        end_s: Option<f64>,
-    },
+    Payload { mass: f64, com: [f64; 3], inertia: [[f64; 3]; 3], start_s: f64, end_s: Option<f64> },
     /// A force at the origin of a link frame (by name), e.g. `forearm_link`.
-    LinkPush {
-        frame: String,
-        force: [f64; 3],
-        start_s: f64,
-        end_s: Option<f64>,
-        ramp_s: f64,
-    },
+    LinkPush { frame: String, force: [f64; 3], start_s: f64, end_s: Option<f64>, ramp_s: f64 },
     /// A spring–damper plane acting on the tool origin when it penetrates: normal force
     /// max(0, k·d − c·v_n), tangential Coulomb friction μ·F_n against the sliding velocity
     /// (smoothed below `slip_velocity`). Either `point` (base frame) or `home_offset`
@@ -282,7 +236,6 @@ pub enum Load {
         end_s: Option<f64>,
     },
 }
-
 
 /// Every field any load may have. Loads are read through this flat struct rather than
 /// an internally tagged enum because serde buffers a tagged enum's content and loses
@@ -323,10 +276,7 @@ const KINDS: &[(&str, &[&str])] = &[
     ("pulse", &["peak", "duration_s", "direction", "start_s", "frame"]),
     ("payload", &["mass", "com", "inertia", "start_s", "end_s"]),
     ("link_push", &["frame", "force", "start_s", "end_s", "ramp_s"]),
-    (
-        "contact_plane",
-        &["point", "home_offset", "normal", "stiffness", "damping", "friction", "slip_velocity", "start_s", "end_s"],
-    ),
+    ("contact_plane", &["point", "home_offset", "normal", "stiffness", "damping", "friction", "slip_velocity", "start_s", "end_s"]),
 ];
 
 impl RawLoad {
@@ -337,8 +287,29 @@ impl RawLoad {
             ($($f:ident),*) => { $( if self.$f.is_some() { v.push(stringify!($f)); } )* };
         }
         has!(
-            wrench, start_s, end_s, ramp_s, axis, amplitude, frequency_hz, phase, offset, peak, duration_s,
-            direction, frame, mass, com, inertia, force, point, home_offset, normal, stiffness, damping, friction,
+            wrench,
+            start_s,
+            end_s,
+            ramp_s,
+            axis,
+            amplitude,
+            frequency_hz,
+            phase,
+            offset,
+            peak,
+            duration_s,
+            direction,
+            frame,
+            mass,
+            com,
+            inertia,
+            force,
+            point,
+            home_offset,
+            normal,
+            stiffness,
+            damping,
+            friction,
             slip_velocity
         );
         v
@@ -488,9 +459,7 @@ impl Load {
                 finite("force", force)?;
                 nonneg("ramp_s", *ramp_s)
             }
-            Load::ContactPlane {
-                point, home_offset, normal, stiffness, damping, friction, slip_velocity, ..
-            } => {
+            Load::ContactPlane { point, home_offset, normal, stiffness, damping, friction, slip_velocity, .. } => {
                 match (point, home_offset) {
                     (Some(p), None) => finite("point", p)?,
                     (None, Some(p)) => finite("home_offset", p)?,
@@ -596,16 +565,14 @@ impl Scenario {
                 names.join(", ")
             )));
         }
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| DriveError::Io { path: name_or_path.to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| DriveError::Io { path: name_or_path.to_string(), source })?;
         Scenario::parse(&text, name_or_path)
     }
 
     /// Parses and checks a scenario; `origin` (a path or a label) prefixes every error.
     pub fn parse(text: &str, origin: &str) -> Result<Scenario, DriveError> {
         // toml's message carries line, column and the offending key.
-        let sc: Scenario =
-            toml::from_str(text).map_err(|e| DriveError::Input(format!("{origin}: {e}")))?;
+        let sc: Scenario = toml::from_str(text).map_err(|e| DriveError::Input(format!("{origin}: {e}")))?;
         sc.validate().map_err(|e| DriveError::Input(format!("{origin}: {e}")))?;
         Ok(sc)
     }
@@ -623,10 +590,7 @@ impl Scenario {
         pos("substep_s", self.substep_s)?;
         let ratio = self.period_s / self.substep_s;
         if ratio < 0.5 || (ratio - ratio.round()).abs() > 1e-6 {
-            return Err(format!(
-                "substep_s = {} must divide period_s = {} a whole number of times",
-                self.substep_s, self.period_s
-            ));
+            return Err(format!("substep_s = {} must divide period_s = {} a whole number of times", self.substep_s, self.period_s));
         }
         if let Some(d) = self.duration_s {
             if !(d.is_finite() && d >= 0.0) {
