@@ -10,7 +10,7 @@ Prints one JSON object per sample:
 
     python3 examples/python/subscribe_wrench.py --connect tcp/127.0.0.1:17447 --count 50
 
-`--robot` may be left out when one graph is running (found from its liveliness tokens
+`--name` may be left out when one graph is running (found from its liveliness tokens
 `wf/*/alive/**`); `--shadows` also takes the shadow estimators' `wf/{robot}/wrench/{id}`.
 """
 
@@ -76,7 +76,7 @@ def discover_robot(session, wait_s):
         if len(robots) == 1:
             return robots.pop()
         if len(robots) > 1:
-            fail(f"several robots are running ({', '.join(sorted(robots))}); pick one with --robot")
+            fail(f"several robots are running ({', '.join(sorted(robots))}); pick one with --name")
         if time.monotonic() > deadline:
             fail("no running wrenchflow graph found (no liveliness token on wf/*/alive/**); check --connect")
         time.sleep(0.2)
@@ -88,7 +88,7 @@ def main():
     p.add_argument("-l", "--listen", action="append", default=[], help="Zenoh endpoint to listen on")
     p.add_argument("-m", "--mode", default="peer", choices=["peer", "client"])
     p.add_argument("--no-multicast-scouting", action="store_true")
-    p.add_argument("--robot", help="robot name in the key expressions [default: the one running]")
+    p.add_argument("--name", dest="robot", help="the robot's name on the wire, wf/{name}/... [default: the one running]")
     p.add_argument("--shadows", action="store_true", help="also the shadow estimators (wrench/{id})")
     p.add_argument("--count", type=int, default=0, help="stop after this many samples (0: until Ctrl-C)")
     p.add_argument("--timeout", type=float, default=30.0, help="give up when no sample came for this long, s")

@@ -3,14 +3,16 @@
 use zenoh::config::WhatAmI;
 use zenoh::Config;
 
-#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
+#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Mode {
     Peer,
     Client,
     Router,
 }
 
-#[derive(clap::Args, Clone, Debug, Default, PartialEq)]
+#[derive(clap::Args, Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ZenohArgs {
     /// A Zenoh configuration file (JSON5).
     #[arg(short = 'c', long = "config", value_name = "FILE")]
@@ -46,31 +48,7 @@ impl ZenohArgs {
 
     /// The flags as command-line arguments, to pass on to a child process.
     pub fn to_cli(&self) -> Vec<String> {
-        let mut v = Vec::new();
-        if let Some(c) = &self.zenoh_config {
-            v.extend(["-c".to_string(), c.clone()]);
-        }
-        if let Some(m) = self.mode {
-            let m = match m {
-                Mode::Peer => "peer",
-                Mode::Client => "client",
-                Mode::Router => "router",
-            };
-            v.extend(["-m".to_string(), m.to_string()]);
-        }
-        for e in &self.connect {
-            v.extend(["-e".to_string(), e.clone()]);
-        }
-        for l in &self.listen {
-            v.extend(["-l".to_string(), l.clone()]);
-        }
-        if self.no_multicast_scouting {
-            v.push("--no-multicast-scouting".to_string());
-        }
-        for c in &self.cfg {
-            v.extend(["--cfg".to_string(), c.clone()]);
-        }
-        v
+        wrenchflow_core::stage::to_argv(self)
     }
 
     pub fn to_config(&self) -> anyhow::Result<Config> {

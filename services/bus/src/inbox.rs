@@ -8,6 +8,7 @@
 use prost::Message;
 use wrenchflow_core::msg::{Headed, MessageName};
 use wrenchflow_core::seq::{SeqCheck, SeqTracker};
+use wrenchflow_core::stage::Reject;
 
 use crate::{decode, StatusHandle};
 
@@ -28,38 +29,37 @@ impl Inbox {
         Inbox { seq: SeqTracker::default(), status }
     }
 
-    /// The sample on `key`, or `None` when it must be dropped (already counted).
+    /// The sample on `key`, or why it must be dropped (already counted).
     pub fn admit<M: Message + Default + Headed + MessageName>(
         &mut self,
         key: &str,
         payload: &[u8],
         received_ns: u64,
-    ) -> Option<Admitted<M>> {
+    ) -> Result<Admitted<M>, Reject> {
         self.status.sample_in();
+        let refuse = |status: &StatusHandle, r: Reject| {
+            status.reject(r.cause, r.message.clone());
+            Err(r)
+        };
         let msg = match decode::<M>(key, payload) {
             Ok(m) => m,
-            Err(e) => {
-                self.status.reject("malformed", e);
-                return None;
-            }
+            Err(e) => return refuse(&self.status, Reject::new("malformed", e)),
         };
         let Some(header) = msg.header() else {
             let name = M::NAME.rsplit('.').next().unwrap_or(M::NAME);
-            self.status.reject("malformed", format!("{key}: {name} without header"));
-            return None;
+            return refuse(&self.status, Reject::new("malformed", format!("{key}: {name} without header")));
         };
         match self.seq.check(header.seq) {
             SeqCheck::Next => {}
             SeqCheck::Gap(k) => self.status.reject("gap", format!("{key}: {k} samples missing before seq {}", header.seq)),
             SeqCheck::Stale => {
                 let last = self.seq.last().unwrap_or(0);
-                self.status.reject("out_of_order", format!("{key}: seq {} is not after {last}", header.seq));
-                return None;
+                return refuse(&self.status, Reject::new("out_of_order", format!("{key}: seq {} is not after {last}", header.seq)));
             }
         }
         self.status.observe_trace(header, received_ns);
         let (seq, source_time) = (header.seq, header.source_time);
-        Some(Admitted { msg, seq, source_time })
+        Ok(Admitted { msg, seq, source_time })
     }
 
     /// [`Self::admit`] for a Zenoh sample.
@@ -67,7 +67,7 @@ impl Inbox {
         &mut self,
         s: &zenoh::sample::Sample,
         received_ns: u64,
-    ) -> Option<Admitted<M>> {
+    ) -> Result<Admitted<M>, Reject> {
         self.admit(s.key_expr().as_str(), &s.payload().to_bytes(), received_ns)
     }
 }
@@ -86,11 +86,11 @@ mod tests {
     fn drops_malformed_headerless_and_stale_counts_gaps() {
         let status = StatusHandle::new("r", "dynamics", "main");
         let mut inbox = Inbox::new(status.clone());
-        assert!(inbox.admit::<JointState>("k", &encoded(Some(1)), 0).is_some());
-        assert!(inbox.admit::<JointState>("k", &[0xff, 0xff, 0xff], 0).is_none());
-        assert!(inbox.admit::<JointState>("k", &encoded(None), 0).is_none());
-        assert!(inbox.admit::<JointState>("k", &encoded(Some(1)), 0).is_none(), "duplicate");
-        assert!(inbox.admit::<JointState>("k", &encoded(Some(4)), 0).is_some(), "a gap keeps the sample");
+        assert!(inbox.admit::<JointState>("k", &encoded(Some(1)), 0).is_ok());
+        assert!(inbox.admit::<JointState>("k", &[0xff, 0xff, 0xff], 0).is_err());
+        assert!(inbox.admit::<JointState>("k", &encoded(None), 0).is_err());
+        assert!(inbox.admit::<JointState>("k", &encoded(Some(1)), 0).is_err(), "duplicate");
+        assert!(inbox.admit::<JointState>("k", &encoded(Some(4)), 0).is_ok(), "a gap keeps the sample");
         let r = status.rejects();
         assert_eq!((r["malformed"], r["out_of_order"], r["gap"]), (2, 1, 1));
         assert_eq!(status.counts().0, 5, "every sample counted in");

@@ -5,14 +5,15 @@
 
 pub mod args;
 pub mod inbox;
-pub mod robot;
+pub mod serve;
 pub mod status;
 pub mod swap;
 
 pub use args::{init_tracing, ZenohArgs};
 pub use inbox::{Admitted, Inbox};
-pub use robot::RobotArgs;
+pub use serve::{serve, spawn_thread, Node, Service, StageThread};
 pub use status::{StatusHandle, StatusReporter};
+pub use wrenchflow_core::stage::RobotArgs;
 pub use tokio_util::sync::CancellationToken;
 pub use wrenchflow_core;
 pub use zenoh;
@@ -94,6 +95,14 @@ pub async fn declare_alive(
 ) -> anyhow::Result<zenoh::liveliness::LivelinessToken> {
     let key = keys.alive(stage, instance);
     session.liveliness().declare_token(key.clone()).await.map_err(|e| anyhow::anyhow!("declaring liveliness token {key}: {e}"))
+}
+
+/// A query's or reply's payload as text; what is not UTF-8 is named by its size.
+pub fn text(z: &zenoh::bytes::ZBytes) -> String {
+    match z.try_to_string() {
+        Ok(s) => s.into_owned(),
+        Err(_) => format!("<{} bytes, not UTF-8>", z.len()),
+    }
 }
 
 /// Waits until Ctrl-C / SIGTERM and cancels the token: how every `main` shuts down.

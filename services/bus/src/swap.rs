@@ -9,6 +9,8 @@ use std::time::{Duration, Instant};
 use wrenchflow_core::keys::Keys;
 use zenoh::Session;
 
+use crate::text;
+
 /// Asks the mapper of `robot` to make estimator `id` active. Ok: the mapper's reply;
 /// Err: its refusal, or that no mapper answered within `timeout`.
 pub async fn request(session: &Session, robot: &str, id: &str, timeout: Duration) -> Result<String, String> {
@@ -77,9 +79,3 @@ pub async fn single_robot(session: &Session, timeout: Duration) -> Result<String
     }
 }
 
-fn text(z: &zenoh::bytes::ZBytes) -> String {
-    match z.try_to_string() {
-        Ok(s) => s.into_owned(),
-        Err(_) => format!("<{} bytes, not UTF-8>", z.len()),
-    }
-}

@@ -87,6 +87,15 @@ impl Keys {
     }
 }
 
+/// A robot name or instance id is one chunk of a key expression: non-empty, without
+/// `/` or Zenoh's wildcard and selector characters.
+pub fn check_name(s: &str) -> Result<(), String> {
+    if s.is_empty() || s.contains(['/', '*', '$', '?', '#']) {
+        return Err(format!("{s:?} must be non-empty, without '/', '*', '$', '?' or '#'"));
+    }
+    Ok(())
+}
+
 /// Stage names, used in liveliness tokens, status keys and trace stamps.
 pub mod stage {
     pub const DRIVE_BRIDGE: &str = "drive-bridge";

@@ -21,4 +21,5 @@ pub mod recording;
 pub mod safety;
 pub mod seq;
 pub mod sim;
+pub mod stage;
 pub mod time;

@@ -307,3 +307,42 @@ pub fn wrench_sample_with(
         warmed_up: ext.warmed_up,
     })
 }
+
+/// The wrench prior a robot with identified torque σ (`residual_sigma` in its params) is
+/// mapped with unless told otherwise: 30 N of force, 3 N·m of moment (tens of newtons at a
+/// 0.1 m lever). Chosen, not fitted: on free-motion files any smaller prior scores better,
+/// so those cannot tune it (docs/accuracy.md, real UR5).
+pub const DEFAULT_WRENCH_PRIOR: [f64; 2] = [30.0, 3.0];
+
+/// `--wrench-prior F,M|off` with the per-joint torque σ `sigma` (`from`: where they came
+/// from, for the error): absent is the default above when there are σ and the damped
+/// pseudo-inverse otherwise; `off` is the pseudo-inverse; `F,M` needs the σ.
+pub fn wrench_prior_from(sigma: Option<Vec<f64>>, spec: Option<&str>, from: &str) -> Result<Option<WrenchPrior>, String> {
+    let [force, moment] = match spec.map(str::trim) {
+        None => match &sigma {
+            Some(_) => DEFAULT_WRENCH_PRIOR,
+            None => return Ok(None),
+        },
+        Some("off") => return Ok(None),
+        Some(spec) => {
+            let v: Vec<f64> = spec
+                .split(',')
+                .map(|x| x.trim().parse::<f64>().map_err(|e| format!("--wrench-prior `{spec}`: `{x}`: {e}")))
+                .collect::<Result<_, _>>()?;
+            let [f, m] = v[..] else { return Err(format!("--wrench-prior `{spec}`: want F,M (force N, moment N·m) or off")) };
+            [f, m]
+        }
+    };
+    let Some(sigma) = sigma else {
+        return Err(format!(
+            "--wrench-prior: {from} has no per-joint torque sigma (use --params from `wrenchflow identify`, which stores residual_sigma)"
+        ));
+    };
+    WrenchPrior::new(sigma, force, moment).map(Some).map_err(|e| format!("--wrench-prior: {e}"))
+}
+
+/// [`wrench_prior_from`] with the σ `robot` carries.
+pub fn wrench_prior_for(robot: &crate::model::Robot, spec: Option<&str>) -> Result<Option<WrenchPrior>, String> {
+    let sigma: Option<Vec<f64>> = robot.config.joints.iter().map(|j| j.torque_sigma).collect();
+    wrench_prior_from(sigma, spec, &format!("robot `{}`", robot.source))
+}

@@ -23,9 +23,13 @@ names!(ActiveEstimator);
 /// A sample of a data stream: it carries the source's [`Header`] (seq, time, trace).
 pub trait Headed {
     fn header(&self) -> Option<&Header>;
+    fn header_mut(&mut self) -> Option<&mut Header>;
 }
 macro_rules! headed {
-    ($($t:ident),*) => { $(impl Headed for $t { fn header(&self) -> Option<&Header> { self.header.as_ref() } })* };
+    ($($t:ident),*) => { $(impl Headed for $t {
+        fn header(&self) -> Option<&Header> { self.header.as_ref() }
+        fn header_mut(&mut self) -> Option<&mut Header> { self.header.as_mut() }
+    })* };
 }
 headed!(JointState, Truth, ModelSample, ExternalTorque, Wrench, SafetyState, JointCommand);
 

@@ -8,7 +8,8 @@ use std::path::Path;
 
 use crate::drive::{DriveSample, DriveSource};
 use crate::dynamics::{DynamicsModel, ModelStage, ModelStageConfig};
-use crate::estimator::{self, Estimator, EstimatorOutput};
+use crate::estimator::Estimator;
+use crate::stage::{DynamicsStage, EstimatorStage, Step};
 use crate::mapping::{self, DampingConfig};
 use crate::msg::{ExternalTorque, Header, Wrench};
 use crate::safety::{CollisionDetector, CollisionRule};
@@ -36,13 +37,12 @@ impl EstimateRow {
     }
 }
 
-/// The in-process data path.
+/// The in-process data path: the dynamics and estimator stages' own `Step`s, then the
+/// wrench mapping.
 pub struct Pipeline {
     robot: String,
-    stage: ModelStage,
-    estimator: Box<dyn Estimator>,
-    estimator_id: String,
-    out: EstimatorOutput,
+    dynamics: DynamicsStage,
+    estimator: EstimatorStage,
     damping: DampingConfig,
     prior: Option<mapping::WrenchPrior>,
     detector: CollisionDetector,
@@ -58,26 +58,30 @@ impl Pipeline {
         damping: DampingConfig,
         rule: CollisionRule,
     ) -> Result<Self, String> {
-        let n = estimator.n_joints();
-        if model.n_joints() != n {
-            return Err(format!("dynamics model has {} joints, estimator {n}", model.n_joints()));
+        let dynamics = DynamicsStage::new(ModelStage::new(model, stage)?, "main");
+        Self::from_stages(robot, dynamics, EstimatorStage::new(estimator, estimator_id), damping, rule)
+    }
+
+    /// The pipeline of two built stages (what `estimate` builds from the same flags as
+    /// the graph's binaries).
+    pub fn from_stages(
+        robot: &str,
+        dynamics: DynamicsStage,
+        estimator: EstimatorStage,
+        damping: DampingConfig,
+        rule: CollisionRule,
+    ) -> Result<Self, String> {
+        let n = estimator.estimator().n_joints();
+        if dynamics.stage.n_joints() != n {
+            return Err(format!("dynamics model has {} joints, estimator {n}", dynamics.stage.n_joints()));
         }
-        Ok(Pipeline {
-            robot: robot.to_string(),
-            stage: ModelStage::new(model, stage)?,
-            estimator,
-            estimator_id: estimator_id.to_string(),
-            out: EstimatorOutput::new(n),
-            damping,
-            prior: None,
-            detector: CollisionDetector::new(rule),
-        })
+        Ok(Pipeline { robot: robot.to_string(), dynamics, estimator, damping, prior: None, detector: CollisionDetector::new(rule) })
     }
 
     /// Maps τ_ext by the MAP mapping with `prior` (see `mapping`) instead of the DLS.
     pub fn with_wrench_prior(mut self, prior: Option<mapping::WrenchPrior>) -> Result<Self, String> {
         if let Some(p) = &prior {
-            let n = self.estimator.n_joints();
+            let n = self.estimator.estimator().n_joints();
             if p.tau_sigma.len() != n {
                 return Err(format!("wrench prior has {} torque sigmas, the estimator {n} joints", p.tau_sigma.len()));
             }
@@ -91,10 +95,8 @@ impl Pipeline {
     pub fn step(&mut self, seq: u64, sample: &DriveSample) -> Result<(ExternalTorque, Wrench, EstimateRow), String> {
         let header = Header::source(&self.robot, seq, 0, sample.t);
         let js = sample.to_joint_state(header, false);
-        self.stage.step(sample.t, &js.q, &js.qd).map_err(|e| format!("seq {seq}: {e}"))?;
-        let ms = self.stage.to_model_sample(js);
-        let ext = estimator::step_model_sample(self.estimator.as_mut(), &self.estimator_id, &ms, &mut self.out)
-            .map_err(|e| format!("seq {seq}: {e}"))?;
+        let ms = self.dynamics.step(js).map_err(|e| format!("seq {seq}: {e}"))?;
+        let ext = self.estimator.step(ms).map_err(|e| format!("seq {seq}: {e}"))?;
         let w = mapping::wrench_sample_with(&ext, true, &self.damping, self.prior.as_ref()).map_err(|e| format!("seq {seq}: {e}"))?;
         let row = EstimateRow::from_wrench(&w, &mut self.detector)?;
         Ok((ext, w, row))

@@ -10,7 +10,8 @@ use wrenchflow_core::sim::{Scenario, Simulator};
 
 use crate::{DriveBridgeConfig, Pacing};
 
-#[derive(clap::Args, Clone, Debug, Default, PartialEq)]
+#[derive(clap::Args, Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct BridgeArgs {
     /// Replay a recording (CSV of ../shared/data/README.md, or a wrenchflow MCAP).
     #[arg(long, value_name = "FILE", conflicts_with = "sim")]
@@ -45,6 +46,24 @@ pub struct BridgeArgs {
     /// Instance id (status, liveliness).
     #[arg(long, default_value = "main")]
     pub id: String,
+}
+
+impl Default for BridgeArgs {
+    fn default() -> Self {
+        BridgeArgs {
+            replay: None,
+            sim: None,
+            speed: 1.0,
+            fast: false,
+            looping: false,
+            monitor_timeout_ms: 100,
+            no_safety_watchdog: false,
+            wait_for: Vec::new(),
+            wait_timeout_ms: 30000,
+            duration: None,
+            id: "main".into(),
+        }
+    }
 }
 
 impl BridgeArgs {

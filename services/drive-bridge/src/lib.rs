@@ -9,10 +9,11 @@ pub use args::BridgeArgs;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::keys::{stage, Keys};
-use wrenchflow_core::msg::{self, Header, JointCommand, SafetyMode, SafetyState, StopAck, StopCommand};
+use wrenchflow_bus::{decode, subscribe, CancellationToken, Node, Pub, Qos, Service};
+use wrenchflow_core::drive::{DriveSample, DriveSource, HoldLogic, StopChange};
+use wrenchflow_core::keys::stage;
+use wrenchflow_core::msg::{self, Header, JointCommand, SafetyState, StopAck, StopCommand};
+use wrenchflow_core::stage::{Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
 
@@ -50,20 +51,6 @@ pub struct DriveBridgeReport {
     pub last_seq: u64,
 }
 
-/// Safety-side state shared between the subscriber tasks and the publishing loop.
-#[derive(Default)]
-struct Shared {
-    /// Latest command not yet applied.
-    command: Option<(Vec<f64>, Vec<f64>)>,
-    /// Stop id currently latched by the monitor (0: none).
-    stop_id: u64,
-    stop_ordered: bool,
-    /// Acks owed to the monitor.
-    pending_ack: Option<u64>,
-    last_heartbeat: Option<Instant>,
-    monitor_seen: bool,
-}
-
 /// Waits until every liveliness key expression has at least one token alive.
 pub async fn wait_for_tokens(session: &Session, keys: &[String], timeout: Duration) -> anyhow::Result<()> {
     let deadline = Instant::now() + timeout;
@@ -93,37 +80,65 @@ pub async fn wait_for_tokens(session: &Session, keys: &[String], timeout: Durati
     Ok(())
 }
 
+/// The drive-bridge stage: a source (replay, simulator, drive) and how it is paced.
+pub struct DriveBridge {
+    pub config: DriveBridgeConfig,
+    pub source: Box<dyn DriveSource>,
+}
+
+impl Stage for DriveBridge {
+    const NAME: &'static str = stage::DRIVE_BRIDGE;
+    const ABOUT: &'static str = "Publishes joint states from a replay, the simulator or a drive; applies commands; holds on a stop";
+    type Args = BridgeArgs;
+
+    fn build(args: &BridgeArgs, ctx: &StageContext) -> Result<Self, StageError> {
+        let (config, source) = args.build(ctx.robot(Self::NAME)?, &ctx.name).map_err(StageError::invalid)?;
+        Ok(DriveBridge { config, source })
+    }
+    fn instance(&self) -> &str {
+        &self.config.instance
+    }
+    fn detail(&self) -> String {
+        format!("source={} joints={} truth={}", self.source.kind(), self.source.n_joints(), self.source.has_truth())
+    }
+}
+
+impl Service for DriveBridge {
+    async fn run(self, node: Node, shutdown: CancellationToken) -> anyhow::Result<()> {
+        let report = bridge(node, self.config, self.source, shutdown).await?;
+        tracing::info!(samples = report.samples, last_seq = report.last_seq, "drive-bridge done");
+        Ok(())
+    }
+}
+
+fn lock(s: &Mutex<HoldLogic>) -> std::sync::MutexGuard<'_, HoldLogic> {
+    // A poisoned lock means a subscriber task panicked; the state is still valid flags.
+    s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Runs the bridge until the source ends (and `looping` is off) or `shutdown`.
-pub async fn run(
-    session: Session,
+async fn bridge(
+    node: Node,
     config: DriveBridgeConfig,
     mut source: Box<dyn DriveSource>,
     shutdown: CancellationToken,
 ) -> anyhow::Result<DriveBridgeReport> {
-    let keys = Keys::new(&config.robot);
+    let (session, keys, status) = (&node.session, &node.keys, &node.status);
     let n = source.n_joints();
-    let status = StatusHandle::new(&config.robot, stage::DRIVE_BRIDGE, &config.instance);
-    status.set_detail(format!("source={} joints={n} truth={}", source.kind(), source.has_truth()));
-    let reporter = StatusReporter::spawn(
-        &session,
-        keys.status(stage::DRIVE_BRIDGE, &config.instance),
-        status.clone(),
-        Duration::from_millis(500),
-        shutdown.clone(),
-    )
-    .await?;
-    let _token = declare_alive(&session, &keys, stage::DRIVE_BRIDGE, &config.instance).await?;
+    let _token = node.alive().await?;
 
-    let mut js_pub = Pub::declare(&session, keys.joint_state(), Qos::Data).await?;
-    let mut truth_pub = Pub::declare(&session, keys.truth(), Qos::Data).await?;
-    let mut ack_pub = Pub::declare(&session, keys.safety_ack(), Qos::Safety).await?;
+    let mut js_pub = Pub::declare(session, keys.joint_state(), Qos::Data).await?;
+    let mut truth_pub = Pub::declare(session, keys.truth(), Qos::Data).await?;
+    let mut ack_pub = Pub::declare(session, keys.safety_ack(), Qos::Safety).await?;
 
-    let shared = Arc::new(Mutex::new(Shared::default()));
+    let origin = Instant::now();
+    let mono = move || origin.elapsed().as_secs_f64();
+    let hold = Arc::new(Mutex::new(HoldLogic::new(config.monitor_timeout.map(|t| t.as_secs_f64()), mono())));
 
     // Commands: validated here (length, finite) so a bad one is counted, never applied.
-    let cmd_sub = subscribe(&session, keys.cmd_joint()).await?;
+    let cmd_sub = subscribe(session, keys.cmd_joint()).await?;
     {
-        let shared = shared.clone();
+        let hold = hold.clone();
         let status = status.clone();
         let shutdown = shutdown.clone();
         tokio::spawn(async move {
@@ -148,7 +163,7 @@ pub async fn run(
                             continue;
                         }
                         let qd = if c.qd.is_empty() { vec![0.0; n] } else { c.qd };
-                        lock(&shared).command = Some((c.q, qd));
+                        lock(&hold).on_command(c.q, qd);
                     }
                 }
             }
@@ -156,9 +171,9 @@ pub async fn run(
     }
 
     // Stop orders: latch the hold, owe an ack. A reset (stop=false) releases it.
-    let stop_sub = subscribe(&session, keys.safety_stop()).await?;
+    let stop_sub = subscribe(session, keys.safety_stop()).await?;
     {
-        let shared = shared.clone();
+        let hold = hold.clone();
         let status = status.clone();
         let shutdown = shutdown.clone();
         tokio::spawn(async move {
@@ -167,53 +182,30 @@ pub async fn run(
                 let Ok(s) = s else { break };
                 match decode::<StopCommand>(s.key_expr().as_str(), &s.payload().to_bytes()) {
                     Err(e) => {
-                        // A stop order we cannot read is treated as a stop: fail safe.
                         status.reject("malformed", e);
-                        let mut g = lock(&shared);
-                        g.stop_ordered = true;
+                        lock(&hold).on_unreadable_stop();
                     }
-                    Ok(c) => {
-                        let mut g = lock(&shared);
-                        if c.stop {
-                            if g.stop_id != c.stop_id || !g.stop_ordered {
-                                tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered");
-                            }
-                            g.stop_ordered = true;
-                            g.stop_id = c.stop_id;
-                            g.pending_ack = Some(c.stop_id);
-                        } else if c.stop_id >= g.stop_id {
-                            if g.stop_ordered {
-                                tracing::info!(stop_id = c.stop_id, "protective stop reset");
-                            }
-                            g.stop_ordered = false;
-                            g.stop_id = c.stop_id;
-                            g.pending_ack = Some(c.stop_id);
-                        }
-                    }
+                    Ok(c) => match lock(&hold).on_stop(&c) {
+                        StopChange::Stopped => tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered"),
+                        StopChange::Reset => tracing::info!(stop_id = c.stop_id, "protective stop reset"),
+                        StopChange::Unchanged => {}
+                    },
                 }
             }
         });
     }
 
     // The monitor's heartbeat is its SafetyState stream.
-    let state_sub = subscribe(&session, keys.safety_state()).await?;
+    let state_sub = subscribe(session, keys.safety_state()).await?;
     {
-        let shared = shared.clone();
+        let hold = hold.clone();
         let shutdown = shutdown.clone();
         tokio::spawn(async move {
             loop {
                 let s = tokio::select! { _ = shutdown.cancelled() => break, s = state_sub.recv_async() => s };
                 let Ok(s) = s else { break };
-                let mut g = lock(&shared);
-                g.last_heartbeat = Some(Instant::now());
-                g.monitor_seen = true;
-                if let Ok(st) = <SafetyState as prost::Message>::decode(&*s.payload().to_bytes()) {
-                    if st.mode == SafetyMode::ProtectiveStop as i32 && !g.stop_ordered {
-                        g.stop_ordered = true;
-                        g.stop_id = st.stop_id;
-                        g.pending_ack = Some(st.stop_id);
-                    }
-                }
+                let st = <SafetyState as prost::Message>::decode(&*s.payload().to_bytes()).ok();
+                lock(&hold).on_safety_state(st.as_ref(), mono());
             }
         });
     }
@@ -221,7 +213,7 @@ pub async fn run(
     if !config.wait_for.is_empty() {
         tokio::select! {
             _ = shutdown.cancelled() => return Ok(DriveBridgeReport::default()),
-            r = wait_for_tokens(&session, &config.wait_for, config.wait_timeout) => r?,
+            r = wait_for_tokens(session, &config.wait_for, config.wait_timeout) => r?,
         }
         // Subscriptions travel with the tokens; a short settle covers routing.
         tokio::time::sleep(Duration::from_millis(200)).await;
@@ -231,9 +223,7 @@ pub async fn run(
     let mut seq: u64 = 0;
     let mut published: u64 = 0;
     let mut holding = false;
-    let mut self_stopped = false;
     let start_wall = Instant::now();
-    let started = Instant::now();
     let mut t0: Option<f64> = None;
     let mut t_offset = 0.0; // keeps the pacing time increasing across loops
     let mut last_rel = 0.0;
@@ -243,36 +233,21 @@ pub async fn run(
             break;
         }
         // Safety first: decide hold before stepping the source.
-        let (cmd, want_hold, ack) = {
-            let mut g = lock(&shared);
-            let monitor_dead = match config.monitor_timeout {
-                None => false,
-                Some(to) => match g.last_heartbeat {
-                    // Before the monitor has ever spoken, give it the same grace period
-                    // from start; after that, a silence longer than the timeout stops.
-                    None => started.elapsed() > to,
-                    Some(t) => t.elapsed() > to,
-                },
-            };
-            if monitor_dead && !self_stopped {
-                tracing::error!("safety monitor heartbeat lost: holding position");
-                status.error("safety monitor heartbeat lost");
-            }
-            self_stopped = monitor_dead;
-            (g.command.take(), g.stop_ordered || monitor_dead, g.pending_ack.take())
-        };
-        if want_hold != holding {
-            source.set_hold(want_hold);
-            holding = want_hold;
+        let d = lock(&hold).poll(mono());
+        if d.heartbeat_lost_now {
+            tracing::error!("safety monitor heartbeat lost: holding position");
+            status.error("safety monitor heartbeat lost");
         }
-        if let Some((q, qd)) = cmd {
-            if !holding {
-                if let Err(e) = source.command(&q, &qd) {
-                    status.reject("bad_command", e.to_string());
-                }
+        if d.hold != holding {
+            source.set_hold(d.hold);
+            holding = d.hold;
+        }
+        if let Some((q, qd)) = d.command {
+            if let Err(e) = source.command(&q, &qd) {
+                status.reject("bad_command", e.to_string());
             }
         }
-
+        let ack = d.ack;
         match source.next_sample(&mut sample) {
             Ok(true) => {}
             Ok(false) => {
@@ -320,7 +295,7 @@ pub async fn run(
         seq += 1;
         let stamp = now_ns();
         let mut header = Header::source(&config.robot, seq, stamp, t_src);
-        header.push_stamp(stage::DRIVE_BRIDGE, &config.instance, stamp, now_ns());
+        node.stamp(&mut header, stamp);
         if source.has_truth() {
             if let Some(t) = sample.to_truth(header.clone()) {
                 truth_pub.put(&t).await?;
@@ -336,11 +311,5 @@ pub async fn run(
     }
     // Let the last samples drain to slow subscribers before the session goes.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    reporter.abort();
     Ok(DriveBridgeReport { samples: published, last_seq: seq })
-}
-
-fn lock(s: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
-    // A poisoned lock means a subscriber task panicked; the state is still valid flags.
-    s.lock().unwrap_or_else(|e| e.into_inner())
 }

@@ -12,12 +12,14 @@
 
 use std::time::{Duration, Instant};
 
+use serde::{Deserialize, Serialize};
 use wrenchflow_bus::zenoh::Session;
-use wrenchflow_bus::{declare_alive, decode, subscribe, Admitted, CancellationToken, Inbox, Pub, Qos, StatusHandle, StatusReporter};
+use wrenchflow_bus::{decode, serve, subscribe, Admitted, CancellationToken, Inbox, Node, Pub, Qos, Service};
 use wrenchflow_core::control::{Axis, AxisSet, ControllerConfig, HoldReason, HybridController, Outcome};
-use wrenchflow_core::keys::{stage, Keys};
+use wrenchflow_core::keys::stage;
 use wrenchflow_core::model::Robot;
-use wrenchflow_core::msg::{SafetyMode, SafetyState, Wrench};
+use wrenchflow_core::msg::{SafetyState, Wrench};
+use wrenchflow_core::stage::{Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
 
 /// Everything `run` needs besides the session and the robot.
@@ -35,7 +37,8 @@ pub struct ForceControllerConfig {
 }
 
 /// The force controller's own flags.
-#[derive(clap::Args, Clone, Debug, PartialEq)]
+#[derive(clap::Args, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ForceControllerArgs {
     /// Force set-point(s) the tool applies, N (N·m on rotation axes): one per axis of
     /// --axes in the same order, or one value for all of them.
@@ -162,69 +165,76 @@ impl ForceControllerArgs {
     }
 }
 
-/// The safety gate the service keeps from SafetyState samples.
-struct Gate {
-    timeout: Option<Duration>,
-    last_running: Option<Instant>,
-    stop_id: Option<u64>,
+/// The force-controller stage.
+pub struct ForceController {
+    pub config: ForceControllerConfig,
+    pub controller: HybridController,
 }
 
-impl Gate {
-    /// Applies a state; returns whether the controller may move, and whether a stop was
-    /// missed (the stop id moved on while both states said RUNNING).
-    fn on_state(&mut self, s: &SafetyState) -> (bool, bool) {
-        let running = s.mode == SafetyMode::Running as i32;
-        let missed = running && self.stop_id.is_some_and(|id| id != s.stop_id);
-        self.stop_id = Some(s.stop_id);
-        self.last_running = if running { Some(Instant::now()) } else { None };
-        (running, missed)
-    }
-    /// Whether the last RUNNING state is fresh enough.
-    fn fresh(&self) -> bool {
-        match self.timeout {
-            None => true,
-            Some(t) => self.last_running.is_some_and(|at| at.elapsed() <= t),
-        }
+impl ForceController {
+    pub fn new(config: ForceControllerConfig, robot: &Robot) -> Result<Self, StageError> {
+        let mut controller = HybridController::new(robot, config.controller.clone()).map_err(|e| StageError::invalid(format!("force controller: {e}")))?;
+        // Nothing moves until the monitor says RUNNING.
+        controller.require_safety_state(config.safety_timeout.map(|t| t.as_secs_f64()));
+        Ok(ForceController { config, controller })
     }
 }
 
-/// Runs the stage until `shutdown` (or `config.duration`).
+impl Stage for ForceController {
+    const NAME: &'static str = stage::FORCE_CONTROLLER;
+    const ABOUT: &'static str = "Wrench + SafetyState → JointCommand: hybrid position/force control (PI force law, back-and-forth path, DLS IK)";
+    type Args = ForceControllerArgs;
+
+    fn build(args: &ForceControllerArgs, ctx: &StageContext) -> Result<Self, StageError> {
+        let config = args.build(&ctx.name).map_err(StageError::invalid)?;
+        ForceController::new(config, ctx.robot(Self::NAME)?)
+    }
+    fn instance(&self) -> &str {
+        &self.config.instance
+    }
+    fn detail(&self) -> String {
+        let c = self.controller.config();
+        format!(
+            "axes={} setpoint={:?} kp={:.3e} ki={:.3e} path={} stroke={} m speed={} m/s safety={}",
+            c.force_axes,
+            c.force_axes.iter().map(|a| c.setpoint[a.index()]).collect::<Vec<_>>(),
+            c.force_gains.kp,
+            c.force_gains.ki,
+            c.path_axis,
+            c.stroke,
+            c.speed,
+            if self.config.safety_timeout.is_some() { "required" } else { "off" }
+        )
+    }
+}
+
+impl Service for ForceController {
+    async fn run(self, node: Node, shutdown: CancellationToken) -> anyhow::Result<()> {
+        control(self, node, shutdown).await
+    }
+}
+
+/// Serves a controller of `config` for `robot` on `session` until `shutdown` (or
+/// `config.duration`).
 pub async fn run(session: Session, config: ForceControllerConfig, robot: Robot, shutdown: CancellationToken) -> anyhow::Result<()> {
-    let keys = Keys::new(&config.robot);
-    let mut ctrl = HybridController::new(&robot, config.controller.clone()).map_err(|e| anyhow::anyhow!("force controller: {e}"))?;
-    let status = StatusHandle::new(&config.robot, stage::FORCE_CONTROLLER, &config.instance);
-    let c = ctrl.config();
-    let describe = format!(
-        "axes={} setpoint={:?} kp={:.3e} ki={:.3e} path={} stroke={} m speed={} m/s safety={}",
-        c.force_axes,
-        c.force_axes.iter().map(|a| c.setpoint[a.index()]).collect::<Vec<_>>(),
-        c.force_gains.kp,
-        c.force_gains.ki,
-        c.path_axis,
-        c.stroke,
-        c.speed,
-        if config.safety_timeout.is_some() { "required" } else { "off" }
-    );
-    status.set_detail(describe.clone());
-    let reporter = StatusReporter::spawn(
-        &session,
-        keys.status(stage::FORCE_CONTROLLER, &config.instance),
-        status.clone(),
-        Duration::from_millis(500),
-        shutdown.clone(),
-    )
-    .await?;
-    let mut out = Pub::declare(&session, keys.cmd_joint(), Qos::Data).await?;
-    let wrench_sub = subscribe(&session, keys.wrench()).await?;
-    let safety_sub = subscribe(&session, keys.safety_state()).await?;
-    let _token = declare_alive(&session, &keys, stage::FORCE_CONTROLLER, &config.instance).await?;
+    let ctx = StageContext { name: config.robot.clone(), robot: None };
+    serve(session, ForceController::new(config, &robot)?, &ctx, shutdown).await
+}
+
+async fn control(stage: ForceController, node: Node, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let describe = stage.detail();
+    let ForceController { config, controller: mut ctrl } = stage;
+    let (session, keys, status) = (&node.session, &node.keys, &node.status);
+    // The gate's clock.
+    let origin = Instant::now();
+    let mono = move || origin.elapsed().as_secs_f64();
+    let mut out = Pub::declare(session, keys.cmd_joint(), Qos::Data).await?;
+    let wrench_sub = subscribe(session, keys.wrench()).await?;
+    let safety_sub = subscribe(session, keys.safety_state()).await?;
+    let _token = node.alive().await?;
     if config.safety_timeout.is_none() {
         tracing::warn!("force-controller running without a safety monitor (--no-safety)");
-    } else {
-        // Nothing moves until the monitor says RUNNING.
-        ctrl.set_running(false);
     }
-    let mut gate = Gate { timeout: config.safety_timeout, last_running: None, stop_id: None };
     let mut inbox = Inbox::new(status.clone());
     let mut started: Option<Instant> = None;
     let mut holds = [0u64; 4];
@@ -248,24 +258,15 @@ pub async fn run(session: Session, config: ForceControllerConfig, robot: Robot, 
                 let Ok(s) = s else { break };
                 let key = s.key_expr().to_string();
                 match decode::<SafetyState>(&key, &s.payload().to_bytes()) {
-                    Ok(st) => {
-                        let (running, missed) = gate.on_state(&st);
-                        if missed {
-                            // A stop came and went between two states: still re-approach.
-                            ctrl.set_running(false);
-                        }
-                        ctrl.set_running(running);
-                    }
+                    Ok(st) => ctrl.on_safety_state(&st, mono()),
                     Err(e) => status.reject("malformed_safety", e),
                 }
             }
             s = wrench_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 let received = now_ns();
-                let Some(Admitted { msg: w, seq, .. }) = inbox.admit_sample::<Wrench>(&s, received) else { continue };
-                if config.safety_timeout.is_some() && !gate.fresh() {
-                    ctrl.set_running(false);
-                }
+                let Ok(Admitted { msg: w, seq, .. }) = inbox.admit_sample::<Wrench>(&s, received) else { continue };
+                ctrl.check_safety_state(mono());
                 let t0 = Instant::now();
                 let outcome = ctrl.step_wrench(&w);
                 status.step_cost(t0.elapsed().as_secs_f64());
@@ -274,7 +275,7 @@ pub async fn run(session: Session, config: ForceControllerConfig, robot: Robot, 
                     Ok(Outcome::Command) => {
                         let mut h = w.header.clone();
                         if let Some(h) = h.as_mut() {
-                            h.push_stamp(stage::FORCE_CONTROLLER, &config.instance, received, now_ns());
+                            node.stamp(h, received);
                         }
                         let cmd = ctrl.joint_command(h, stage::FORCE_CONTROLLER);
                         out.put(&cmd).await?;
@@ -300,6 +301,5 @@ pub async fn run(session: Session, config: ForceControllerConfig, robot: Robot, 
             }
         }
     }
-    reporter.abort();
     Ok(())
 }

@@ -13,13 +13,15 @@
 
 use std::time::{Duration, Instant};
 
-use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, RobotArgs, StatusHandle, StatusReporter};
+use serde::{Deserialize, Serialize};
+use wrenchflow_bus::{decode, serve, subscribe, text, CancellationToken, Node, Pub, Qos, RobotArgs, Service, StatusHandle};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, Header, SafetyEvent, StopAck, StopCause, Wrench};
 use wrenchflow_core::safety::{
     body_regions, cause_name, default_required_stages, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome, SafetyMonitor,
 };
+use wrenchflow_core::stage::{to_argv, Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
@@ -49,7 +51,8 @@ impl SafetyConfig {
 }
 
 /// The safety monitor's own flags.
-#[derive(clap::Args, Clone, Debug, PartialEq)]
+#[derive(clap::Args, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SafetyArgs {
     /// Force limit, N [default: the limit of --region, 35 N for neck_front].
     #[arg(long, value_name = "N", conflicts_with = "region")]
@@ -85,9 +88,6 @@ pub struct SafetyArgs {
     /// Heartbeat / stop-order repeat period, ms.
     #[arg(long, value_name = "MS", default_value_t = 10.0)]
     pub heartbeat_ms: f64,
-    /// Robot name in key expressions when no --robot / --urdf model is given.
-    #[arg(long, value_name = "NAME")]
-    pub robot_name: Option<String>,
     /// Instance id (status, liveliness).
     #[arg(long, default_value = "main")]
     pub id: String,
@@ -106,13 +106,18 @@ impl Default for SafetyArgs {
             startup_grace_ms: 10000.0,
             require_stage: Vec::new(),
             heartbeat_ms: 10.0,
-            robot_name: None,
             id: "main".to_string(),
         }
     }
 }
 
 impl SafetyArgs {
+    /// Builds the configuration for the robot of `ctx` (a model gives the default joint
+    /// torque limits).
+    pub fn config(&self, ctx: &StageContext) -> anyhow::Result<SafetyConfig> {
+        self.build(ctx.robot.as_ref(), &ctx.name)
+    }
+
     /// Builds the configuration. `robot` gives the default joint torque limits.
     pub fn build(&self, robot: Option<&Robot>, wire_name: &str) -> anyhow::Result<SafetyConfig> {
         let ms = |name: &str, v: f64, min_exclusive: bool| -> anyhow::Result<f64> {
@@ -173,64 +178,14 @@ impl SafetyArgs {
         Ok(SafetyConfig { robot: wire_name.to_string(), instance: self.id.clone(), monitor, heartbeat })
     }
 
-    /// Resolves the robot from the usual robot flags: a model when --robot / --urdf is
-    /// given (joint torque limits, wire name), else the name from --robot-name / --name.
+    /// The configuration the robot flags and these flags describe.
     pub fn resolve(&self, robot_args: &RobotArgs) -> anyhow::Result<SafetyConfig> {
-        if robot_args.robot.is_some() || robot_args.urdf.is_some() {
-            let robot = robot_args.load()?;
-            let name = self.robot_name.clone().unwrap_or_else(|| robot_args.wire_name(&robot));
-            return self.build(Some(&robot), &name);
-        }
-        let name = self
-            .robot_name
-            .clone()
-            .or_else(|| robot_args.name.clone())
-            .ok_or_else(|| anyhow::anyhow!("give --robot R (or --urdf PATH --tool-frame NAME), or --robot-name NAME"))?;
-        self.build(None, &name)
+        self.config(&StageContext::from_args(robot_args)?)
     }
 
     /// The flags as command-line arguments, to pass on to a child process.
     pub fn to_cli(&self) -> Vec<String> {
-        let d = SafetyArgs::default();
-        let mut v = Vec::new();
-        let mut push = |k: &str, val: String| v.extend([k.to_string(), val]);
-        if let Some(f) = self.force_limit {
-            push("--force-limit", f.to_string());
-        }
-        if let Some(r) = &self.region {
-            push("--region", r.clone());
-        }
-        if self.persistence_ms != d.persistence_ms {
-            push("--persistence-ms", self.persistence_ms.to_string());
-        }
-        if !self.joint_torque_limit.is_empty() {
-            push("--joint-torque-limit", self.joint_torque_limit.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","));
-        }
-        if self.joint_torque_fraction != d.joint_torque_fraction {
-            push("--joint-torque-fraction", self.joint_torque_fraction.to_string());
-        }
-        if self.deadline_ms != d.deadline_ms {
-            push("--deadline-ms", self.deadline_ms.to_string());
-        }
-        if self.seq_tolerance != d.seq_tolerance {
-            push("--seq-tolerance", self.seq_tolerance.to_string());
-        }
-        if self.startup_grace_ms != d.startup_grace_ms {
-            push("--startup-grace-ms", self.startup_grace_ms.to_string());
-        }
-        for s in &self.require_stage {
-            push("--require-stage", s.clone());
-        }
-        if self.heartbeat_ms != d.heartbeat_ms {
-            push("--heartbeat-ms", self.heartbeat_ms.to_string());
-        }
-        if let Some(n) = &self.robot_name {
-            push("--robot-name", n.clone());
-        }
-        if self.id != d.id {
-            push("--id", self.id.clone());
-        }
-        v
+        to_argv(self)
     }
 }
 
@@ -255,12 +210,6 @@ pub async fn reset(session: &Session, robot: &str, reason: &str) -> anyhow::Resu
     }
 }
 
-fn text(z: &zenoh::bytes::ZBytes) -> String {
-    match z.try_to_string() {
-        Ok(s) => s.into_owned(),
-        Err(_) => format!("<{} bytes, not UTF-8>", z.len()),
-    }
-}
 
 /// What the loop publishes, and how it logs.
 struct Outputs {
@@ -360,9 +309,38 @@ fn parse_alive<'a>(prefix: &str, key: &'a str) -> Option<(&'a str, &'a str)> {
     key.strip_prefix(prefix)?.split_once('/')
 }
 
-/// Runs the monitor until `shutdown`.
+/// The safety-monitor stage.
+pub struct SafetyMonitorStage {
+    pub config: SafetyConfig,
+}
+
+impl Stage for SafetyMonitorStage {
+    const NAME: &'static str = stage::SAFETY_MONITOR;
+    const ABOUT: &'static str = "Wrench, joint torques and stage liveliness → latched protective stop (|F| > 35 N for 10 ms by default)";
+    type Args = SafetyArgs;
+
+    fn build(args: &SafetyArgs, ctx: &StageContext) -> Result<Self, StageError> {
+        Ok(SafetyMonitorStage { config: args.config(ctx).map_err(StageError::invalid)? })
+    }
+    fn instance(&self) -> &str {
+        &self.config.instance
+    }
+}
+
+impl Service for SafetyMonitorStage {
+    async fn run(self, node: Node, shutdown: CancellationToken) -> anyhow::Result<()> {
+        monitor(node, self.config, shutdown).await
+    }
+}
+
+/// Serves a monitor of `config` on `session` until `shutdown`.
 pub async fn run(session: Session, config: SafetyConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
-    let keys = Keys::new(&config.robot);
+    let ctx = StageContext { robot: None, name: config.robot.clone() };
+    serve(session, SafetyMonitorStage { config }, &ctx, shutdown).await
+}
+
+async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let (session, keys, status) = (&node.session, &node.keys, &node.status);
     let origin = Instant::now();
     let clock = move || Now::new(origin.elapsed().as_secs_f64(), now_ns());
     let mut mon = SafetyMonitor::new(config.monitor.clone(), clock()).map_err(|e| anyhow::anyhow!("safety config: {e}"))?;
@@ -383,30 +361,21 @@ pub async fn run(session: Session, config: SafetyConfig, shutdown: CancellationT
         tracing::info!(region = %cfg.region, "force limit not taken from a body region");
     }
 
-    let status = StatusHandle::new(&config.robot, stage::SAFETY_MONITOR, &config.instance);
-    let reporter = StatusReporter::spawn(
-        &session,
-        keys.status(stage::SAFETY_MONITOR, &config.instance),
-        status.clone(),
-        Duration::from_millis(500),
-        shutdown.clone(),
-    )
-    .await?;
     let mut out = Outputs {
         robot: config.robot.clone(),
         instance: config.instance.clone(),
-        state: Pub::declare(&session, keys.safety_state(), Qos::Safety).await?,
-        stop: Pub::declare(&session, keys.safety_stop(), Qos::Safety).await?,
-        events: Pub::declare(&session, keys.safety_events(), Qos::Safety).await?,
+        state: Pub::declare(session, keys.safety_state(), Qos::Safety).await?,
+        stop: Pub::declare(session, keys.safety_stop(), Qos::Safety).await?,
+        events: Pub::declare(session, keys.safety_events(), Qos::Safety).await?,
         status: status.clone(),
     };
     out.detail(&mon);
 
-    let wrench_sub = subscribe(&session, keys.wrench()).await?;
-    let ext_sub = subscribe(&session, keys.ext_torque_all()).await?;
-    let ack_sub = subscribe(&session, keys.safety_ack()).await?;
+    let wrench_sub = subscribe(session, keys.wrench()).await?;
+    let ext_sub = subscribe(session, keys.ext_torque_all()).await?;
+    let ack_sub = subscribe(session, keys.safety_ack()).await?;
     // The wrench mapper's swaps, fail-overs and losses of the active estimator.
-    let active_sub = subscribe(&session, keys.swap()).await?;
+    let active_sub = subscribe(session, keys.swap()).await?;
     // History: stages that were up before the monitor are reported at once.
     let alive_sub = session
         .liveliness()
@@ -418,7 +387,7 @@ pub async fn run(session: Session, config: SafetyConfig, shutdown: CancellationT
     let reset_key = keys.safety_reset();
     let queryable =
         session.declare_queryable(reset_key.clone()).await.map_err(|e| anyhow::anyhow!("declaring queryable {reset_key}: {e}"))?;
-    let _token = declare_alive(&session, &keys, stage::SAFETY_MONITOR, &config.instance).await?;
+    let _token = node.alive().await?;
     let alive_prefix = format!("{}/", keys.alive_all().trim_end_matches("/**"));
     let ext_prefix = format!("{}/", keys.ext_torque_all().trim_end_matches("/*"));
 
@@ -530,7 +499,7 @@ pub async fn run(session: Session, config: SafetyConfig, shutdown: CancellationT
                         let header = match w.header {
                             Some(mut h) => {
                                 status.observe_trace(&h, received);
-                                h.push_stamp(stage::SAFETY_MONITOR, &config.instance, received, now_ns());
+                                node.stamp(&mut h, received);
                                 h
                             }
                             None => out.own_header(&mon),
@@ -561,6 +530,5 @@ pub async fn run(session: Session, config: SafetyConfig, shutdown: CancellationT
             }
         }
     }
-    reporter.abort();
     Ok(())
 }

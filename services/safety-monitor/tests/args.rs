@@ -18,8 +18,8 @@ fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
 
 #[test]
 fn defaults_are_the_papers() {
-    let cli = parse(&["--robot-name", "r1"]).unwrap();
-    assert_eq!(cli.safety, SafetyArgs { robot_name: Some("r1".into()), ..Default::default() });
+    let cli = parse(&["--name", "r1"]).unwrap();
+    assert_eq!((&cli.safety, cli.robot.name.as_deref()), (&SafetyArgs::default(), Some("r1")));
     let c = cli.safety.resolve(&cli.robot).unwrap();
     assert_eq!(c.robot, "r1");
     assert_eq!(c.monitor.collision.force_limit_n, 35.0);
@@ -35,17 +35,17 @@ fn defaults_are_the_papers() {
 
 #[test]
 fn region_limit_and_joint_limits() {
-    let cli = parse(&["--robot-name", "r", "--region", "chest", "--persistence-ms", "20"]).unwrap();
+    let cli = parse(&["--name", "r", "--region", "chest", "--persistence-ms", "20"]).unwrap();
     let c = cli.safety.resolve(&cli.robot).unwrap();
     assert_eq!((c.monitor.collision.force_limit_n, c.monitor.region.as_str()), (140.0, "chest"));
     assert!((c.monitor.joint_torque.persistence_s - 0.020).abs() < 1e-12);
 
-    assert!(parse(&["--robot-name", "r", "--region", "chest", "--force-limit", "50"]).is_err(), "they conflict");
-    let cli = parse(&["--robot-name", "r", "--region", "elbow"]).unwrap();
+    assert!(parse(&["--name", "r", "--region", "chest", "--force-limit", "50"]).is_err(), "they conflict");
+    let cli = parse(&["--name", "r", "--region", "elbow"]).unwrap();
     assert!(cli.safety.resolve(&cli.robot).unwrap_err().to_string().contains("unknown body region"));
 
     let cli = parse(&[
-        "--robot-name",
+        "--name",
         "r",
         "--force-limit",
         "50",
@@ -74,7 +74,7 @@ fn region_limit_and_joint_limits() {
     let again: Vec<&str> = again.iter().map(|s| s.as_str()).collect();
     assert_eq!(parse(&again).unwrap().safety, cli.safety);
 
-    let cli = parse(&["--robot-name", "r", "--require-stage", "none"]).unwrap();
+    let cli = parse(&["--name", "r", "--require-stage", "none"]).unwrap();
     assert!(cli.safety.resolve(&cli.robot).unwrap().monitor.required_stages.is_empty());
 }
 
@@ -100,7 +100,7 @@ fn bad_values_are_refused() {
         vec!["--joint-torque-limit", "0"],
         vec!["--heartbeat-ms", "0"],
     ] {
-        let mut a = vec!["--robot-name", "r"];
+        let mut a = vec!["--name", "r"];
         a.extend(bad.iter());
         let cli = parse(&a).unwrap();
         assert!(cli.safety.resolve(&cli.robot).is_err(), "{bad:?} accepted");

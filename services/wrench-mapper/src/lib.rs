@@ -11,15 +11,15 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use selector::{Selector, SelectorConfig, SwapOutcome, Switch};
-use wrenchflow_bus::{declare_alive, decode, subscribe, CancellationToken, Pub, Qos, StatusHandle, StatusReporter};
-use wrenchflow_core::keys::{stage, Keys};
-use wrenchflow_core::mapping::{wrench_sample_with, DampingConfig, WrenchPrior};
+use serde::{Deserialize, Serialize};
+use wrenchflow_bus::{subscribe, text, CancellationToken, Inbox, Node, Pub, Qos, Service};
+use wrenchflow_core::keys::stage;
+use wrenchflow_core::mapping::{wrench_prior_for, wrench_prior_from, wrench_sample_with, DampingConfig, WrenchPrior};
 use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, SwitchKind};
 use wrenchflow_core::safety::MonitorConfig;
-use wrenchflow_core::seq::{SeqCheck, SeqTracker};
+use wrenchflow_core::stage::{Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
 use zenoh::sample::SampleKind;
-use zenoh::Session;
 
 pub struct MapperConfig {
     pub robot: String,
@@ -31,7 +31,8 @@ pub struct MapperConfig {
     pub prior: Option<WrenchPrior>,
 }
 
-#[derive(clap::Args, Clone, Debug, PartialEq)]
+#[derive(clap::Args, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MapperArgs {
     /// Id of the estimator active at start-up (published on wf/{robot}/wrench).
     #[arg(long, default_value = "momentum")]
@@ -67,11 +68,13 @@ pub struct MapperArgs {
     /// Damping at a singularity.
     #[arg(long, default_value_t = DampingConfig::default().lambda_max)]
     pub damping_max: f64,
-    /// MAP wrench mapping with this prior 1-σ of force (N) and moment (N·m); needs
-    /// --tau-sigma. Absent: the damped pseudo-inverse.
-    #[arg(long, value_name = "F,M", value_delimiter = ',')]
-    pub wrench_prior: Vec<f64>,
-    /// Per-joint 1-σ of the model torque, N·m (an identified params file's residual_sigma).
+    /// Map τ_ext to the wrench by MAP / weighted least squares with this prior 1-σ of the
+    /// force (N) and the moment (N·m), Σ_τ the per-joint torque σ (--tau-sigma, else the
+    /// `residual_sigma` that `identify` stored in --params); `off`: the damped
+    /// pseudo-inverse [default: 30,3 when there are such σ, else the pseudo-inverse].
+    #[arg(long, value_name = "F,M|off")]
+    pub wrench_prior: Option<String>,
+    /// Per-joint 1-σ of the model torque, N·m, instead of the robot's `residual_sigma`.
     #[arg(long, value_name = "S", value_delimiter = ',')]
     pub tau_sigma: Vec<f64>,
     /// Instance id (status, liveliness).
@@ -107,7 +110,7 @@ impl Default for MapperArgs {
             fault_hold_ms: s.fault_hold_s * 1e3,
             damping_epsilon: d.epsilon,
             damping_max: d.lambda_max,
-            wrench_prior: Vec::new(),
+            wrench_prior: None,
             tau_sigma: Vec::new(),
             id: "main".into(),
         }
@@ -115,37 +118,32 @@ impl Default for MapperArgs {
 }
 
 impl MapperArgs {
-    pub fn config(&self, robot: &str) -> anyhow::Result<MapperConfig> {
+    /// The configuration for the robot of `ctx` (its torque σ give the default prior).
+    pub fn config(&self, ctx: &StageContext) -> Result<MapperConfig, StageError> {
         for (name, v) in [("--damping-epsilon", self.damping_epsilon), ("--damping-max", self.damping_max)] {
             if !(v.is_finite() && v >= 0.0) {
-                anyhow::bail!("{name} must be a non-negative number, got {v}");
+                return Err(StageError::flag(name, format!("must be a non-negative number, got {v}")));
             }
         }
         for id in std::iter::once(&self.active).chain(&self.standby) {
-            if id.is_empty() || id.contains('/') || id.contains('*') {
-                anyhow::bail!("estimator id {id:?} (--active / --standby) must be non-empty, without '/' or '*'");
-            }
+            wrenchflow_core::keys::check_name(id).map_err(|e| StageError::flag("--active/--standby", format!("estimator id {e}")))?;
         }
         let mut selector = SelectorConfig::new(&self.active, &self.standby);
         selector.deadline_samples = self.deadline_samples;
         selector.deadline_s = self.deadline_ms / 1e3;
         selector.fresh_s = self.fresh_ms / 1e3;
         selector.fault_hold_s = self.fault_hold_ms / 1e3;
-        selector.validate().map_err(|e| anyhow::anyhow!("wrench-mapper flags: {e}"))?;
-        let prior = match (&self.wrench_prior[..], self.tau_sigma.is_empty()) {
-            ([], true) => None,
-            (&[f, m], false) => {
-                Some(WrenchPrior::new(self.tau_sigma.clone(), f, m).map_err(|e| anyhow::anyhow!("--wrench-prior/--tau-sigma: {e}"))?)
-            }
-            _ => anyhow::bail!(
-                "--wrench-prior F,M and --tau-sigma S1,...,Sn go together (got {:?} and {:?})",
-                self.wrench_prior,
-                self.tau_sigma
-            ),
-        };
+        selector.validate().map_err(StageError::invalid)?;
+        let spec = self.wrench_prior.as_deref();
+        let prior = match (&ctx.robot, self.tau_sigma.is_empty()) {
+            (_, false) => wrench_prior_from(Some(self.tau_sigma.clone()), spec, "--tau-sigma"),
+            (Some(robot), true) => wrench_prior_for(robot, spec),
+            (None, true) => wrench_prior_from(None, spec, "a mapper without --robot or --tau-sigma"),
+        }
+        .map_err(StageError::invalid)?;
         Ok(MapperConfig {
             prior,
-            robot: robot.to_string(),
+            robot: ctx.name.clone(),
             instance: self.id.clone(),
             selector,
             damping: DampingConfig { epsilon: self.damping_epsilon, lambda_max: self.damping_max },
@@ -259,37 +257,48 @@ fn detail(sel: &Selector, log: &SwitchLog, now_s: f64) -> String {
     )
 }
 
-fn text(z: &zenoh::bytes::ZBytes) -> String {
-    match z.try_to_string() {
-        Ok(s) => s.into_owned(),
-        Err(_) => String::new(),
+
+/// The wrench-mapper stage. It hosts the selector: the fail-over logic lives where all
+/// estimators' outputs meet.
+pub struct WrenchMapper {
+    pub config: MapperConfig,
+}
+
+impl Stage for WrenchMapper {
+    const NAME: &'static str = stage::WRENCH_MAPPER;
+    const ABOUT: &'static str = "τ_ext → wrench at the tool (damped least squares or MAP); active on wrench, shadows on wrench/{id}";
+    type Args = MapperArgs;
+
+    fn build(args: &MapperArgs, ctx: &StageContext) -> Result<Self, StageError> {
+        Ok(WrenchMapper { config: args.config(ctx)? })
+    }
+    fn instance(&self) -> &str {
+        &self.config.instance
+    }
+}
+
+impl Service for WrenchMapper {
+    async fn run(self, node: Node, shutdown: CancellationToken) -> anyhow::Result<()> {
+        run(node, self.config, shutdown).await
     }
 }
 
 /// Runs the mapper until `shutdown`.
-pub async fn run(session: Session, config: MapperConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
-    let keys = Keys::new(&config.robot);
+async fn run(node: Node, config: MapperConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let (session, keys, status) = (&node.session, &node.keys, &node.status);
     let origin = Instant::now();
     let mono = move || origin.elapsed().as_secs_f64();
     let mut sel = Selector::new(config.selector.clone()).map_err(|e| anyhow::anyhow!("wrench-mapper: {e}"))?;
-    let status = StatusHandle::new(&config.robot, stage::WRENCH_MAPPER, &config.instance);
-    let reporter = StatusReporter::spawn(
-        &session,
-        keys.status(stage::WRENCH_MAPPER, &config.instance),
-        status.clone(),
-        Duration::from_millis(500),
-        shutdown.clone(),
-    )
-    .await?;
-    let mut active_pub = Pub::declare(&session, keys.wrench(), Qos::Data).await?;
+    let mut active_pub = Pub::declare(session, keys.wrench(), Qos::Data).await?;
     let mut shadows: HashMap<String, Pub> = HashMap::new();
-    let mut seqs: HashMap<String, SeqTracker> = HashMap::new();
+    // One admission per estimator instance: each has its own sequence.
+    let mut inboxes: HashMap<String, Inbox> = HashMap::new();
     let swap_key = keys.swap();
     // The loss of the active estimator stops the arm: on the safety path.
     let mut log = SwitchLog {
         mapper: config.instance.clone(),
         standby: config.selector.standby.clone(),
-        events: Pub::declare(&session, swap_key.clone(), Qos::Safety).await?,
+        events: Pub::declare(session, swap_key.clone(), Qos::Safety).await?,
         last: String::new(),
         pending: None,
         swap_us: Vec::new(),
@@ -308,8 +317,8 @@ pub async fn run(session: Session, config: MapperConfig, shutdown: CancellationT
         .with(zenoh::handlers::FifoChannel::new(1024))
         .await
         .map_err(|e| anyhow::anyhow!("declaring liveliness subscriber {alive_prefix}*: {e}"))?;
-    let sub = subscribe(&session, keys.ext_torque_all()).await?;
-    let _token = declare_alive(&session, &keys, stage::WRENCH_MAPPER, &config.instance).await?;
+    let sub = subscribe(session, keys.ext_torque_all()).await?;
+    let _token = node.alive().await?;
     let prefix = keys.ext_torque("");
     tracing::info!(active = %config.selector.active, standby = ?config.selector.standby, "wrench mapper starting");
     log.publish(
@@ -385,7 +394,7 @@ pub async fn run(session: Session, config: MapperConfig, shutdown: CancellationT
             s = sub.recv_async() => {
                 let Ok(s) = s else { break };
                 decided = Instant::now();
-                on_sample(&s, &prefix, &config, &mut sel, &mut seqs, &mut shadows, &session, &keys, &status, mono()).await?;
+                on_sample(&s, &prefix, &config, &mut sel, &mut inboxes, &mut shadows, &node, mono()).await?;
             }
         }
         flush(&mut sel, &mut active_pub, &mut log, &config.instance).await?;
@@ -397,7 +406,6 @@ pub async fn run(session: Session, config: MapperConfig, shutdown: CancellationT
             status.set_detail(detail(&sel, &log, mono()));
         }
     }
-    reporter.abort();
     Ok(())
 }
 
@@ -418,38 +426,31 @@ async fn flush(sel: &mut Selector, active_pub: &mut Pub, log: &mut SwitchLog, in
     Ok(())
 }
 
-/// One ExternalTorque sample: checked, mapped, published as a shadow unless it is the
-/// active one's, and handed to the selector.
+/// One ExternalTorque sample: admitted, checked, mapped, published as a shadow unless it
+/// is the active one's, and handed to the selector. A refused sample is also a fault of
+/// its instance (it keeps it from being swapped to for a while).
 #[allow(clippy::too_many_arguments)]
 async fn on_sample(
     s: &zenoh::sample::Sample,
     prefix: &str,
     config: &MapperConfig,
     sel: &mut Selector,
-    seqs: &mut HashMap<String, SeqTracker>,
+    inboxes: &mut HashMap<String, Inbox>,
     shadows: &mut HashMap<String, Pub>,
-    session: &Session,
-    keys: &Keys,
-    status: &StatusHandle,
+    node: &Node,
     now_s: f64,
 ) -> anyhow::Result<()> {
+    let status = &node.status;
     let received = now_ns();
-    status.sample_in();
     let key = s.key_expr().as_str();
     let id = key.strip_prefix(prefix).unwrap_or(key);
-    let ext = match decode::<ExternalTorque>(key, &s.payload().to_bytes()) {
-        Ok(e) => e,
-        Err(e) => {
-            status.reject("malformed", e.clone());
-            sel.on_fault(id, e, now_s);
+    let inbox = inboxes.entry(id.to_string()).or_insert_with(|| Inbox::new(status.clone()));
+    let ext = match inbox.admit_sample::<ExternalTorque>(s, received) {
+        Ok(a) => a.msg,
+        Err(r) => {
+            sel.on_fault(id, r.message, now_s);
             return Ok(());
         }
-    };
-    let Some(header) = ext.header.as_ref() else {
-        let e = format!("{key}: ExternalTorque without header");
-        status.reject("malformed", e.clone());
-        sel.on_fault(id, e, now_s);
-        return Ok(());
     };
     if ext.estimator_id != id {
         let e = format!("{key}: sample claims estimator {:?}", ext.estimator_id);
@@ -457,23 +458,7 @@ async fn on_sample(
         sel.on_fault(id, e, now_s);
         return Ok(());
     }
-    if !seqs.contains_key(id) {
-        seqs.insert(id.to_string(), SeqTracker::default());
-    }
-    if let Some(t) = seqs.get_mut(id) {
-        match t.check(header.seq) {
-            SeqCheck::Next => {}
-            // Upstream lost samples (or the instance restarted): counted, not its fault.
-            SeqCheck::Gap(k) => status.reject("gap", format!("{key}: {k} samples missing before seq {}", header.seq)),
-            SeqCheck::Stale => {
-                let e = format!("{key}: seq {} is stale", header.seq);
-                status.reject("out_of_order", e.clone());
-                sel.on_fault(id, e, now_s);
-                return Ok(());
-            }
-        }
-    }
-    status.observe_trace(header, received);
+    let Some(header) = ext.header.as_ref() else { return Ok(()) };
     let started = Instant::now();
     let mut w = match wrench_sample_with(&ext, false, &config.damping, config.prior.as_ref()) {
         Ok(w) => w,
@@ -486,11 +471,11 @@ async fn on_sample(
     };
     status.step_cost(started.elapsed().as_secs_f64());
     if let Some(h) = w.header.as_mut() {
-        h.push_stamp(stage::WRENCH_MAPPER, &config.instance, received, now_ns());
+        node.stamp(h, received);
     }
     if !sel.is_active(id) {
         if !shadows.contains_key(id) {
-            let p = Pub::declare(session, keys.wrench_shadow(id), Qos::Data).await?;
+            let p = Pub::declare(&node.session, node.keys.wrench_shadow(id), Qos::Data).await?;
             shadows.insert(id.to_string(), p);
         }
         if let Some(p) = shadows.get_mut(id) {
@@ -522,7 +507,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(cli, a);
-        let c = a.config("ur5").unwrap();
+        let c = a.config(&StageContext { robot: None, name: "ur5".into() }).unwrap();
         assert_eq!((c.selector.deadline_s, c.selector.deadline_samples), (0.020, 20));
     }
 }

@@ -26,9 +26,9 @@ pub struct CompareArgs {
     /// Kalman filters (ckf, akf): the noise calibration, for every estimator that uses one.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
-    /// Nominal sample rate, Hz [default: each recording's median period].
-    #[arg(long)]
-    pub rate: Option<f64>,
+    /// Each recording's rate [default: its median period], as in `estimate`.
+    #[command(flatten)]
+    pub rate: wrenchflow_core::stage::RateArgs,
     /// Directory for compare.json, compare.md, cost.json and the plots [default: ./compare].
     #[arg(short = 'o', long)]
     pub output: Option<PathBuf>,
@@ -63,13 +63,10 @@ pub fn compare(robot_args: &RobotArgs, args: &CompareArgs) -> anyhow::Result<Com
     }
     let n = robot.model.nv;
     let run = |input: &Path, name: &str| -> Result<EstimatorRun, String> {
-        let pipeline = PipelineArgs {
-            estimator: name.to_string(),
-            rate: args.rate,
-            model: args.model.clone(),
-            calibration: args.calibration.clone(),
-            ..Default::default()
-        };
+        let mut pipeline = PipelineArgs::algo(name);
+        pipeline.rate = args.rate.clone();
+        pipeline.estimator.model = args.model.clone();
+        pipeline.estimator.calibration = args.calibration.clone();
         let mut log = None;
         let outcome = estimate_with(&robot, &wire, &pipeline, input, |est, len| {
             let (est, l) = TimedEstimator::wrap(est, len);

@@ -24,7 +24,7 @@ use wrenchflow_bus::CancellationToken;
 use wrenchflow_core::keys::Keys;
 use zenoh::Session;
 
-use crate::monitor::{discover_robot, event_json, finite_or_null, request_swap, Feed, Input, Watch};
+use crate::monitor::{discover_robot, event_json, finite_or_null, Feed, Input, Watch};
 
 const PAGE: &str = include_str!("../assets/dashboard.html");
 const SCRIPT: &str = include_str!("../assets/dashboard.js");
@@ -263,7 +263,7 @@ fn handle_request(app: &Arc<App>, text: &str, reply: tokio::sync::mpsc::Sender<S
             tokio::spawn(async move {
                 let t0 = Instant::now();
                 let timeout = Duration::from_millis(SWAP_TIMEOUT_MS.load(std::sync::atomic::Ordering::Relaxed));
-                let r = request_swap(&app.session, &app.keys, &to, timeout).await;
+                let r = wrenchflow_bus::swap::request(&app.session, app.keys.robot(), &to, timeout).await;
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
                 let (ok, text) = match r {
                     Ok(t) => (true, t),

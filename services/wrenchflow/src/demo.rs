@@ -8,12 +8,14 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use prost::Message;
-use wrenchflow_bus::{RobotArgs, ZenohArgs};
 use wrenchflow_core::keys::Keys;
 use wrenchflow_core::msg::{SafetyMode, SafetyState, Truth, Wrench};
 use wrenchflow_core::time::now_ns;
 
-use crate::graph::{EstimatorSpec, GraphSpec, ProcessGraph, SourceSpec};
+use crate::graph::{Graph, Health, Running, StageSpec};
+
+/// The demo's graph: `graphs/demo.toml`, the file `wrenchflow up --graph` runs too.
+pub const DEMO_GRAPH: &str = include_str!("../../../graphs/demo.toml");
 
 /// The bounds the demo's results must meet, and why.
 pub struct Bounds {
@@ -108,7 +110,7 @@ async fn pump(
         &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
         &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     ),
-    graph: &mut ProcessGraph,
+    graph: &mut Running,
     d: Duration,
     until: impl Fn(&Collected) -> bool,
 ) -> anyhow::Result<bool> {
@@ -116,8 +118,8 @@ async fn pump(
     while Instant::now() < end {
         tokio::time::sleep(Duration::from_millis(20)).await;
         drain(c, subs.0, subs.1, subs.2);
-        if let Some((name, status)) = graph.crashed() {
-            anyhow::bail!("stage {name} exited: {status}");
+        if let Health::Crashed { stage, detail } = graph.poll() {
+            anyhow::bail!("stage {stage} exited: {detail}");
         }
         if until(c) {
             return Ok(true);
@@ -128,27 +130,11 @@ async fn pump(
 
 pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
     let bounds = Bounds::default();
-    let robot_args = RobotArgs::preset("ur5");
-    let wire = "ur5".to_string();
-    let spec = GraphSpec {
-        robot: robot_args.clone(),
-        wire_name: wire.clone(),
-        source: SourceSpec::Sim { scenario: "demo".into(), duration: None },
-        estimators: vec![EstimatorSpec::parse("momentum")?],
-        active: "momentum".into(),
-        rate: 1000.0,
-        dynamics_extra: Vec::new(),
-        // The process force (40 N) is intended contact: the collision threshold sits
-        // above it (60 N, still below every IMF of the ISO/TS 15066 table in paper 003).
-        // The demo runs all stages, the simulator and itself on one machine without a
-        // real-time kernel; scheduling stalls of 50–80 ms were seen on a loaded 2-core
-        // box, so the staleness deadline is the drive bridge's own 100 ms watchdog.
-        mapper_extra: Vec::new(),
-        safety_extra: vec!["--force-limit".into(), "60".into(), "--deadline-ms".into(), "100".into()],
-        force_controller: None,
-        base_port: opts.base_port,
-        safety_monitor: true,
-    };
+    let mut spec = Graph::parse(DEMO_GRAPH)?;
+    spec.base_port = opts.base_port;
+    let Some(mut fc) = spec.force_controller.clone() else { anyhow::bail!("graphs/demo.toml: no [force_controller]") };
+    fc.setpoint = vec![opts.setpoint_n];
+    let wire = spec.wire_name()?;
     let session = wrenchflow_bus::open_session(&spec.hub_args()).await?;
     let keys = Keys::new(&wire);
     let ws = wrenchflow_bus::subscribe(&session, keys.wrench()).await?;
@@ -156,7 +142,8 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
     let ss = wrenchflow_bus::subscribe(&session, keys.safety_state()).await?;
     let _token = session.liveliness().declare_token(keys.alive("demo", "main")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     outln!("demo: starting the graph on loopback (peer mode, ports {}..), simulator scenario `demo`", opts.base_port);
-    let mut graph = ProcessGraph::spawn_with_extra_wait(&spec, &[keys.alive("demo", "*")])?;
+    // The force controller joins in phase 4, after the collision and the reset.
+    let mut graph = Running::start(&spec, &session, &[keys.alive("demo", "*")], false, &[StageSpec::ForceController(fc.clone()).binary()])?;
     let subs = (&ws, &ts, &ss);
     // End-to-end latency is stamped the moment a sample arrives, by a callback of its
     // own, so the demo's polling of the other streams does not inflate it.
@@ -226,16 +213,7 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
 
     // Phase 4: the force controller (the sixth binary) takes over.
     outln!("phase 4: force control, {} N along the path, {} s", opts.setpoint_n, opts.contact_s);
-    let fc_port = opts.base_port + 20;
-    let mut fc_args = ZenohArgs::loopback(&[format!("tcp/127.0.0.1:{fc_port}")], &[spec.hub_endpoint()]).to_cli();
-    fc_args.extend(robot_args.to_cli());
-    fc_args.extend(["--setpoint".into(), opts.setpoint_n.to_string()]);
-    let fc = std::process::Command::new(crate::graph::bin_dir().join("force-controller"))
-        .args(&fc_args)
-        .stdin(std::process::Stdio::null())
-        .spawn()
-        .map_err(|e| anyhow::anyhow!("starting force-controller: {e}"))?;
-    graph.children.insert(graph.children.len() - 1, ("force-controller".into(), fc));
+    graph.start_stage(&StageSpec::ForceController(fc))?;
     let contact_from = c.wrench.last().map(|w| w.1).unwrap_or(0.0);
     // Contact: the true normal force reaches 90 % of the set-point.
     let sp = opts.setpoint_n;

@@ -1,77 +1,280 @@
-//! Starting the whole graph: as separate processes (the six binaries) or as tasks of one
-//! process sharing one Zenoh session (`--in-process`). Both take the same `GraphSpec`;
-//! only the process boundaries differ (../shared/DESIGN.md, principle 6).
+//! The graph as data: every stage instance with its own typed arguments — the same
+//! structs its binary's clap parser fills (docs/design.md, principle 6). A graph file
+//! (TOML, e.g. `graphs/demo.toml`) is this structure; `up`'s flags, `run` and `demo`
+//! build the same structure. It runs either as child processes (each stage's flags
+//! derived from its `Args` by `to_argv`, never written out by hand) or as threads of one
+//! process sharing one Zenoh session (each stage built from the very same `Args`).
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
-use wrenchflow_bus::{CancellationToken, RobotArgs, ZenohArgs};
+use serde::{Deserialize, Serialize};
+use wrenchflow_bus::{spawn_thread, CancellationToken, RobotArgs, Service, StageThread, ZenohArgs};
+use wrenchflow_core::keys::{self, Keys};
+use wrenchflow_core::stage::{to_argv, DynamicsStage, DynamicsStageArgs, EstimatorStage, EstimatorStageArgs, Stage, StageContext};
+use wrenchflow_drive_bridge::{BridgeArgs, DriveBridge};
+use wrenchflow_force_controller::{ForceController, ForceControllerArgs};
+use wrenchflow_safety_monitor::{SafetyArgs, SafetyMonitorStage};
+use wrenchflow_wrench_mapper::{MapperArgs, WrenchMapper};
 
-/// One estimator instance of the graph.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EstimatorSpec {
-    pub algo: String,
-    pub id: String,
-    /// Extra flags for the estimator (e.g. `--gain 30`).
-    pub extra: Vec<String>,
+/// One graph: the robot, the hub and every stage instance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Graph {
+    /// The robot every stage is built for: `robot`, `urdf`, `tool_frame`, `params`, `name`.
+    #[serde(default)]
+    pub robot: RobotArgs,
+    /// Loopback TCP ports: the hub (the launcher's own session, which every stage
+    /// connects to) and one listening port per stage after it.
+    #[serde(default = "default_port")]
+    pub base_port: u16,
+    /// The source: `sim = "SCENARIO"` or `replay = "FILE"`, pacing, watchdog.
+    pub drive_bridge: BridgeArgs,
+    #[serde(default)]
+    pub dynamics: DynamicsStageArgs,
+    /// Estimator instances, each with its own `id` [default: one momentum observer].
+    #[serde(default = "default_estimators", rename = "estimator")]
+    pub estimators: Vec<EstimatorStageArgs>,
+    /// `active`, `standby`, the fail-over deadlines, the wrench prior.
+    #[serde(default)]
+    pub wrench_mapper: MapperArgs,
+    /// Always in the graph: the drive bridge holds by itself without its heartbeat.
+    #[serde(default)]
+    pub safety_monitor: SafetyArgs,
+    /// Present: the force controller runs.
+    #[serde(default)]
+    pub force_controller: Option<ForceControllerArgs>,
 }
 
-impl EstimatorSpec {
-    /// Parses `ALGO[:ID]`.
-    pub fn parse(s: &str) -> anyhow::Result<Self> {
-        let (algo, id) = match s.split_once(':') {
-            Some((a, i)) => (a.to_string(), i.to_string()),
-            None => (s.to_string(), s.to_string()),
-        };
-        if algo.is_empty() || id.is_empty() || id.contains('/') || id.contains('*') {
-            anyhow::bail!("--estimator {s:?}: expected ALGO[:ID] with an id free of '/' and '*'");
+fn flags<A: clap::Args>() -> clap::Command {
+    A::augment_args(clap::Command::new("flags"))
+}
+
+fn default_port() -> u16 {
+    17447
+}
+
+fn default_estimators() -> Vec<EstimatorStageArgs> {
+    vec![EstimatorStageArgs::default()]
+}
+
+/// One stage instance of a graph with its arguments.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StageSpec {
+    DriveBridge(BridgeArgs),
+    Dynamics(DynamicsStageArgs),
+    Estimator(EstimatorStageArgs),
+    WrenchMapper(MapperArgs),
+    SafetyMonitor(SafetyArgs),
+    ForceController(ForceControllerArgs),
+}
+
+impl StageSpec {
+    /// The stage's binary (and `Stage::NAME`).
+    pub fn binary(&self) -> &'static str {
+        match self {
+            StageSpec::DriveBridge(_) => DriveBridge::NAME,
+            StageSpec::Dynamics(_) => DynamicsStage::NAME,
+            StageSpec::Estimator(_) => EstimatorStage::NAME,
+            StageSpec::WrenchMapper(_) => WrenchMapper::NAME,
+            StageSpec::SafetyMonitor(_) => SafetyMonitorStage::NAME,
+            StageSpec::ForceController(_) => ForceController::NAME,
         }
-        Ok(EstimatorSpec { algo, id, extra: Vec::new() })
+    }
+
+    /// `binary/id`, how the launcher names the instance.
+    pub fn name(&self) -> String {
+        let id = match self {
+            StageSpec::DriveBridge(a) => a.id.clone(),
+            StageSpec::Dynamics(a) => a.id.clone(),
+            StageSpec::Estimator(a) => a.id(),
+            StageSpec::WrenchMapper(a) => a.id.clone(),
+            StageSpec::SafetyMonitor(a) => a.id.clone(),
+            StageSpec::ForceController(a) => a.id.clone(),
+        };
+        format!("{}/{id}", self.binary())
+    }
+
+    /// The stage's own flags, from its `Args`.
+    pub fn argv(&self) -> Vec<String> {
+        match self {
+            StageSpec::DriveBridge(a) => to_argv(a),
+            StageSpec::Dynamics(a) => to_argv(a),
+            StageSpec::Estimator(a) => to_argv(a),
+            StageSpec::WrenchMapper(a) => to_argv(a),
+            StageSpec::SafetyMonitor(a) => to_argv(a),
+            StageSpec::ForceController(a) => to_argv(a),
+        }
+    }
+
+    /// Builds the stage from the same `Args` and runs it on its own thread.
+    pub fn spawn_thread(&self, session: &zenoh::Session, ctx: &StageContext, shutdown: &CancellationToken) -> anyhow::Result<StageThread> {
+        fn go<S: Service>(a: &S::Args, session: &zenoh::Session, ctx: &StageContext, sd: &CancellationToken) -> anyhow::Result<StageThread> {
+            let stage = S::build(a, ctx).map_err(|e| anyhow::anyhow!("{}: {e}", S::NAME))?;
+            spawn_thread(session, stage, ctx.clone(), sd)
+        }
+        match self {
+            StageSpec::DriveBridge(a) => go::<DriveBridge>(a, session, ctx, shutdown),
+            StageSpec::Dynamics(a) => go::<DynamicsStage>(a, session, ctx, shutdown),
+            StageSpec::Estimator(a) => go::<EstimatorStage>(a, session, ctx, shutdown),
+            StageSpec::WrenchMapper(a) => go::<WrenchMapper>(a, session, ctx, shutdown),
+            StageSpec::SafetyMonitor(a) => go::<SafetyMonitorStage>(a, session, ctx, shutdown),
+            StageSpec::ForceController(a) => go::<ForceController>(a, session, ctx, shutdown),
+        }
     }
 }
 
-/// Where the joint states come from.
-#[derive(Debug, Clone, PartialEq)]
-pub enum SourceSpec {
-    Sim { scenario: String, duration: Option<f64> },
-    Replay { path: PathBuf, speed: f64, fast: bool, looping: bool },
-}
+impl Graph {
+    /// A graph with the given source and every other stage at its defaults.
+    pub fn new(robot: RobotArgs, drive_bridge: BridgeArgs) -> Self {
+        Graph {
+            robot,
+            base_port: default_port(),
+            drive_bridge,
+            dynamics: DynamicsStageArgs::default(),
+            estimators: default_estimators(),
+            wrench_mapper: MapperArgs::default(),
+            safety_monitor: SafetyArgs::default(),
+            force_controller: None,
+        }
+    }
 
-/// Everything that describes one graph.
-#[derive(Debug, Clone)]
-pub struct GraphSpec {
-    pub robot: RobotArgs,
-    /// Robot name in the key expressions.
-    pub wire_name: String,
-    pub source: SourceSpec,
-    pub estimators: Vec<EstimatorSpec>,
-    /// Id of the active estimator (default: the first).
-    pub active: String,
-    /// Nominal rate, Hz, for the filters of dynamics and estimators. It must be the
-    /// source's: the simulator publishes at its scenario's period whatever this says.
-    pub rate: f64,
-    /// Extra flags per stage.
-    pub dynamics_extra: Vec<String>,
-    pub mapper_extra: Vec<String>,
-    pub safety_extra: Vec<String>,
-    pub force_controller: Option<Vec<String>>,
-    /// Loopback ports: the hub (the launcher's own session) and one per child.
-    pub base_port: u16,
-    /// Safety monitor in the graph (the drive bridge's watchdog needs it).
-    pub safety_monitor: bool,
-}
+    /// Reads a graph file; errors name the file and the field.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("graph file {}: {e}", path.display()))?;
+        Self::parse(&text).map_err(|e| anyhow::anyhow!("graph file {}: {e}", path.display()))
+    }
 
-impl GraphSpec {
+    pub fn parse(text: &str) -> anyhow::Result<Self> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| anyhow::anyhow!("{}", e.message()))?;
+        // Every key of a stage's section must be one of its flags (serde cannot refuse
+        // unknown keys through the flattened flag structs).
+        let sections: [(&str, clap::Command); 7] = [
+            ("robot", flags::<RobotArgs>()),
+            ("drive_bridge", flags::<BridgeArgs>()),
+            ("dynamics", flags::<DynamicsStageArgs>()),
+            ("estimator", flags::<EstimatorStageArgs>()),
+            ("wrench_mapper", flags::<MapperArgs>()),
+            ("safety_monitor", flags::<SafetyArgs>()),
+            ("force_controller", flags::<ForceControllerArgs>()),
+        ];
+        for (section, cmd) in &sections {
+            let tables: Vec<&toml::Table> = match table.get(*section) {
+                Some(toml::Value::Table(t)) => vec![t],
+                Some(toml::Value::Array(a)) => a.iter().filter_map(|v| v.as_table()).collect(),
+                _ => Vec::new(),
+            };
+            for t in tables {
+                for key in t.keys() {
+                    if !cmd.get_arguments().any(|a| a.get_id().as_str() == key) {
+                        let known: Vec<&str> = cmd.get_arguments().map(|a| a.get_id().as_str()).collect();
+                        anyhow::bail!("[{section}]: unknown field `{key}` (known: {})", known.join(", "));
+                    }
+                }
+            }
+        }
+        let g: Graph = table.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message()))?;
+        g.check()?;
+        Ok(g)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// What one graph must be: a source, unique estimator ids, an active one among them.
+    pub fn check(&self) -> anyhow::Result<()> {
+        if self.drive_bridge.sim.is_none() == self.drive_bridge.replay.is_none() {
+            anyhow::bail!("[drive_bridge]: give exactly one of sim = \"SCENARIO\" or replay = \"FILE\"");
+        }
+        if self.estimators.is_empty() {
+            anyhow::bail!("[[estimator]]: a graph needs at least one estimator");
+        }
+        let ids: Vec<String> = self.estimators.iter().map(|e| e.id()).collect();
+        for (k, id) in ids.iter().enumerate() {
+            keys::check_name(id).map_err(|e| anyhow::anyhow!("[[estimator]] id: {e}"))?;
+            if ids[..k].contains(id) {
+                anyhow::bail!("[[estimator]]: id {id:?} appears twice");
+            }
+        }
+        let m = &self.wrench_mapper;
+        for id in std::iter::once(&m.active).chain(&m.standby) {
+            if !ids.contains(id) {
+                anyhow::bail!("[wrench_mapper]: estimator {id:?} is not in the graph (estimators: {})", ids.join(", "));
+            }
+        }
+        Ok(())
+    }
+
+    /// Sets the nominal rate of dynamics and of every estimator (one graph, one rate).
+    pub fn set_rate(&mut self, rate: f64) {
+        self.dynamics.rate = rate;
+        for e in &mut self.estimators {
+            e.rate = rate;
+        }
+    }
+
     pub fn hub_endpoint(&self) -> String {
         format!("tcp/127.0.0.1:{}", self.base_port)
     }
+
     /// The launcher's own session: listens on the hub port.
     pub fn hub_args(&self) -> ZenohArgs {
         ZenohArgs::loopback(&[self.hub_endpoint()], &[])
     }
-    fn child_zenoh(&self, k: u16) -> Vec<String> {
-        ZenohArgs::loopback(&[format!("tcp/127.0.0.1:{}", self.base_port + k)], &[self.hub_endpoint()]).to_cli()
+
+    /// The `k`-th stage's session: listens on its own port, connects to the hub.
+    pub fn stage_zenoh(&self, k: usize) -> ZenohArgs {
+        ZenohArgs::loopback(&[format!("tcp/127.0.0.1:{}", self.base_port as usize + 1 + k)], &[self.hub_endpoint()])
+    }
+
+    /// The robot's name on the wire: `robot.name`, else the model's own.
+    pub fn wire_name(&self) -> anyhow::Result<String> {
+        Ok(StageContext::from_args(&self.robot)?.name)
+    }
+
+    /// Every stage in start order: the source last, so every subscriber is up before the
+    /// first sample; the bridge waits for the others' tokens and for `extra_wait` (the
+    /// launcher's own subscribers).
+    pub fn stages(&self, extra_wait: &[String]) -> anyhow::Result<Vec<StageSpec>> {
+        self.check()?;
+        let keys = Keys::new(&self.wire_name()?);
+        let mut v = vec![StageSpec::Dynamics(self.dynamics.clone())];
+        v.extend(self.estimators.iter().cloned().map(StageSpec::Estimator));
+        v.push(StageSpec::WrenchMapper(self.wrench_mapper.clone()));
+        v.push(StageSpec::SafetyMonitor(self.safety_monitor.clone()));
+        if let Some(fc) = &self.force_controller {
+            v.push(StageSpec::ForceController(fc.clone()));
+        }
+        let mut bridge = self.drive_bridge.clone();
+        for s in &v {
+            let id = match s {
+                StageSpec::Estimator(e) => e.id(),
+                // One instance each: any id will do.
+                _ => "*".to_string(),
+            };
+            if !matches!(s, StageSpec::ForceController(_)) {
+                bridge.wait_for.push(keys.alive(s.binary(), &id));
+            }
+        }
+        bridge.wait_for.extend(extra_wait.iter().cloned());
+        v.push(StageSpec::DriveBridge(bridge));
+        Ok(v)
+    }
+
+    /// (instance name, binary, full argv) of every stage in start order, as the process
+    /// graph starts them.
+    pub fn command_lines(&self, extra_wait: &[String]) -> anyhow::Result<Vec<(String, String, Vec<String>)>> {
+        Ok(self.stages(extra_wait)?.iter().enumerate().map(|(k, s)| (s.name(), s.binary().to_string(), self.argv(k, s))).collect())
+    }
+
+    /// The full command line of the `k`-th stage: Zenoh flags, robot flags, its own.
+    pub fn argv(&self, k: usize, s: &StageSpec) -> Vec<String> {
+        let mut v = self.stage_zenoh(k).to_cli();
+        v.extend(to_argv(&self.robot));
+        v.extend(s.argv());
+        v
     }
 }
 
@@ -89,345 +292,236 @@ pub fn bin_dir() -> PathBuf {
     }
 }
 
-/// The graph as child processes; killed (SIGTERM, then SIGKILL) on drop.
-pub struct ProcessGraph {
-    pub children: Vec<(String, Child)>,
+/// How a running graph is doing.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Health {
+    Up,
+    /// The drive bridge ended by itself (a finite source): whether it succeeded.
+    SourceFinished { ok: bool, detail: String },
+    /// A stage other than the source ended.
+    Crashed { stage: String, detail: String },
 }
 
-impl ProcessGraph {
-    /// Command lines of every stage, in start order (source last, so every subscriber is
-    /// up before the first sample; the bridge also waits for the dynamics token).
-    pub fn command_lines(spec: &GraphSpec, extra_wait: &[String]) -> Vec<(String, Vec<String>)> {
-        Self::stage_lines(spec, extra_wait)
-            .into_iter()
-            .map(|(bin, zenoh, mut args)| {
-                let mut v = zenoh;
-                v.append(&mut args);
-                (bin, v)
-            })
-            .collect()
-    }
+enum Instances {
+    Processes(Vec<(String, Child)>),
+    Threads { shutdown: CancellationToken, ctx: Box<StageContext>, session: zenoh::Session, threads: Vec<(String, StageThread)> },
+}
 
-    /// (binary, Zenoh flags, stage flags) of every stage, in start order.
-    pub fn stage_lines(spec: &GraphSpec, extra_wait: &[String]) -> Vec<(String, Vec<String>, Vec<String>)> {
-        let robot = spec.robot.to_cli();
-        let name = ["--name".to_string(), spec.wire_name.clone()];
-        let rate = spec.rate.to_string();
-        let mut k = 1u16;
-        let mut next = || {
-            k += 1;
-            k - 1
-        };
-        let mut lines = Vec::new();
-        let with_name = |mut v: Vec<String>| {
-            if !robot.iter().any(|a| a == "--name") {
-                v.extend(name.iter().cloned());
-            }
-            v
-        };
-        let z = spec.child_zenoh(next());
-        let mut a: Vec<String> = Vec::new();
-        a.extend(robot.clone());
-        a.extend(["--rate".into(), rate.clone()]);
-        a.extend(spec.dynamics_extra.clone());
-        lines.push(("dynamics".to_string(), z, with_name(a)));
-        for e in &spec.estimators {
-            let z = spec.child_zenoh(next());
-            let mut a: Vec<String> = Vec::new();
-            a.extend(robot.clone());
-            a.extend(["--algo".into(), e.algo.clone(), "--id".into(), e.id.clone(), "--rate".into(), rate.clone()]);
-            a.extend(e.extra.clone());
-            lines.push(("estimator".to_string(), z, with_name(a)));
-        }
-        let z = spec.child_zenoh(next());
-        let mut a: Vec<String> = Vec::new();
-        a.extend(["--robot-name".into(), spec.wire_name.clone(), "--active".into(), spec.active.clone()]);
-        a.extend(spec.mapper_extra.clone());
-        lines.push(("wrench-mapper".to_string(), z, a));
-        if spec.safety_monitor {
-            let z = spec.child_zenoh(next());
-            let mut a: Vec<String> = Vec::new();
-            a.extend(robot.clone());
-            a.extend(spec.safety_extra.clone());
-            lines.push(("safety-monitor".to_string(), z, with_name(a)));
-        }
-        if let Some(extra) = &spec.force_controller {
-            let z = spec.child_zenoh(next());
-            let mut a: Vec<String> = Vec::new();
-            a.extend(robot.clone());
-            a.extend(extra.clone());
-            lines.push(("force-controller".to_string(), z, with_name(a)));
-        }
-        let z = spec.child_zenoh(next());
-        let mut a: Vec<String> = Vec::new();
-        a.extend(robot.clone());
-        match &spec.source {
-            SourceSpec::Sim { scenario, duration } => {
-                a.extend(["--sim".into(), scenario.clone()]);
-                if let Some(d) = duration {
-                    a.extend(["--duration".into(), d.to_string()]);
-                }
-            }
-            SourceSpec::Replay { path, speed, fast, looping } => {
-                a.extend(["--replay".into(), path.display().to_string(), "--speed".into(), speed.to_string()]);
-                if *fast {
-                    a.push("--fast".into());
-                }
-                if *looping {
-                    a.push("--loop".into());
-                }
-            }
-        }
-        let w = &spec.wire_name;
-        a.extend(["--wait-for".into(), format!("wf/{w}/alive/dynamics/*")]);
-        for e in &spec.estimators {
-            a.extend(["--wait-for".into(), format!("wf/{w}/alive/estimator/{}", e.id)]);
-        }
-        a.extend(["--wait-for".into(), format!("wf/{w}/alive/wrench-mapper/*")]);
-        for k in extra_wait {
-            a.extend(["--wait-for".into(), k.clone()]);
-        }
-        if spec.safety_monitor {
-            a.extend(["--wait-for".into(), format!("wf/{w}/alive/safety-monitor/*")]);
+/// A started graph, as processes or as threads of this process; stopped on drop.
+pub struct Running {
+    graph: Graph,
+    instances: Instances,
+    source_done: bool,
+}
+
+impl Running {
+    /// Starts `graph` (every stage; `skip` names binaries left out, to be started later
+    /// with [`Self::start_stage`]). `session` is the launcher's hub session (the
+    /// threads share it).
+    pub fn start(graph: &Graph, session: &zenoh::Session, extra_wait: &[String], in_process: bool, skip: &[&str]) -> anyhow::Result<Self> {
+        let instances = if in_process {
+            let ctx = Box::new(StageContext::from_args(&graph.robot)?);
+            Instances::Threads { shutdown: CancellationToken::new(), ctx, session: session.clone(), threads: Vec::new() }
         } else {
-            a.push("--no-safety-watchdog".into());
-        }
-        lines.push(("drive-bridge".to_string(), z, with_name(a)));
-        lines
-    }
-
-    pub fn spawn(spec: &GraphSpec) -> anyhow::Result<Self> {
-        Self::spawn_with_extra_wait(spec, &[])
-    }
-
-    /// As `spawn`, the drive bridge also waiting for the given liveliness tokens (the
-    /// launcher's own subscribers).
-    pub fn spawn_with_extra_wait(spec: &GraphSpec, extra_wait: &[String]) -> anyhow::Result<Self> {
-        let dir = bin_dir();
-        let mut children = Vec::new();
-        for (bin, args) in Self::command_lines(spec, extra_wait) {
-            let path = dir.join(&bin);
-            if !path.exists() {
-                anyhow::bail!("stage binary {} not found (build the workspace: cargo build --release)", path.display());
-            }
-            tracing::debug!("starting {} {}", bin, args.join(" "));
-            let child = Command::new(&path)
-                .args(&args)
-                .stdin(Stdio::null())
-                .spawn()
-                .map_err(|e| anyhow::anyhow!("starting {}: {e}", path.display()))?;
-            children.push((bin, child));
-        }
-        Ok(ProcessGraph { children })
-    }
-
-    /// The drive bridge (the last child) exited by itself (end of a finite source).
-    pub fn source_finished(&mut self) -> Option<std::process::ExitStatus> {
-        self.children.last_mut().and_then(|(_, c)| c.try_wait().ok().flatten())
-    }
-
-    /// A child other than the source that died: (binary, status).
-    pub fn crashed(&mut self) -> Option<(String, std::process::ExitStatus)> {
-        let n = self.children.len();
-        for (name, c) in self.children.iter_mut().take(n.saturating_sub(1)) {
-            if let Ok(Some(s)) = c.try_wait() {
-                return Some((name.clone(), s));
+            Instances::Processes(Vec::new())
+        };
+        let mut r = Running { graph: graph.clone(), instances, source_done: false };
+        for (k, s) in graph.stages(extra_wait)?.iter().enumerate() {
+            if !skip.contains(&s.binary()) {
+                r.start_one(k, s)?;
             }
         }
-        None
+        Ok(r)
     }
 
-    pub fn pids(&self) -> Vec<(String, u32)> {
-        self.children.iter().map(|(n, c)| (n.clone(), c.id())).collect()
+    /// Starts one more stage of the graph (its `k` gives its port: the graph's order).
+    pub fn start_stage(&mut self, s: &StageSpec) -> anyhow::Result<()> {
+        let k = self.graph.stages(&[])?.iter().position(|x| x.binary() == s.binary()).unwrap_or(20);
+        self.start_one(k, s)
     }
 
-    /// SIGTERM everyone, wait a little, then SIGKILL what is left.
-    pub fn shutdown(&mut self) {
-        for (_, c) in &mut self.children {
-            if let Ok(None) = c.try_wait() {
-                let _ = Command::new("kill").args(["-TERM", &c.id().to_string()]).stderr(Stdio::null()).status();
-            }
-        }
-        let deadline = std::time::Instant::now() + Duration::from_secs(3);
-        for (_, c) in &mut self.children {
-            while std::time::Instant::now() < deadline {
-                if let Ok(Some(_)) = c.try_wait() {
-                    break;
+    fn start_one(&mut self, k: usize, s: &StageSpec) -> anyhow::Result<()> {
+        match &mut self.instances {
+            Instances::Processes(children) => {
+                let path = bin_dir().join(s.binary());
+                if !path.exists() {
+                    anyhow::bail!("stage binary {} not found (build the workspace: cargo build --release)", path.display());
                 }
-                std::thread::sleep(Duration::from_millis(20));
+                let args = self.graph.argv(k, s);
+                tracing::debug!("starting {} {}", s.binary(), args.join(" "));
+                let child = Command::new(&path)
+                    .args(&args)
+                    .stdin(Stdio::null())
+                    .spawn()
+                    .map_err(|e| anyhow::anyhow!("starting {}: {e}", path.display()))?;
+                let at = if matches!(s, StageSpec::DriveBridge(_)) { children.len() } else { source_index(children) };
+                children.insert(at, (s.name(), child));
             }
-            let _ = c.kill();
-            let _ = c.wait();
+            Instances::Threads { shutdown, ctx, session, threads } => {
+                let t = s.spawn_thread(session, ctx, shutdown)?;
+                let at = if matches!(s, StageSpec::DriveBridge(_)) { threads.len() } else { source_index(threads) };
+                threads.insert(at, (s.name(), t));
+            }
+        }
+        Ok(())
+    }
+
+    /// (instance, pid) of every process; empty for an in-process graph.
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        match &self.instances {
+            Instances::Processes(c) => c.iter().map(|(n, c)| (n.clone(), c.id())).collect(),
+            Instances::Threads { .. } => Vec::new(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        match &self.instances {
+            Instances::Processes(c) => c.len(),
+            Instances::Threads { threads, .. } => threads.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Checks every instance once: the one watcher of `run`, `up` and `demo`. The source
+    /// finishing is reported once; after that the graph is `Up` while the rest runs.
+    pub fn poll(&mut self) -> Health {
+        let source = DriveBridge::NAME;
+        let ended: Vec<(String, bool, String)> = match &mut self.instances {
+            Instances::Processes(children) => children
+                .iter_mut()
+                .filter_map(|(n, c)| c.try_wait().ok().flatten().map(|s: ExitStatus| (n.clone(), s.success(), s.to_string())))
+                .collect(),
+            Instances::Threads { threads, .. } => {
+                threads.iter().filter(|(_, t)| t.is_finished()).map(|(n, _)| (n.clone(), true, "ended".to_string())).collect()
+            }
+        };
+        if let Some((stage, _, detail)) = ended.iter().find(|(n, _, _)| !n.starts_with(source)) {
+            return Health::Crashed { stage: stage.clone(), detail: detail.clone() };
+        }
+        match ended.into_iter().find(|(n, _, _)| n.starts_with(source)) {
+            Some((_, ok, detail)) if !self.source_done => {
+                self.source_done = true;
+                Health::SourceFinished { ok, detail }
+            }
+            _ => Health::Up,
+        }
+    }
+
+    /// Stops every stage: SIGTERM, a little wait, then SIGKILL for processes; the shared
+    /// cancellation for threads.
+    pub fn shutdown(&mut self) {
+        match &mut self.instances {
+            Instances::Processes(children) => {
+                for (_, c) in children.iter_mut() {
+                    if let Ok(None) = c.try_wait() {
+                        let _ = Command::new("kill").args(["-TERM", &c.id().to_string()]).stderr(Stdio::null()).status();
+                    }
+                }
+                let deadline = std::time::Instant::now() + Duration::from_secs(3);
+                for (_, c) in children.iter_mut() {
+                    while std::time::Instant::now() < deadline {
+                        if let Ok(Some(_)) = c.try_wait() {
+                            break;
+                        }
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+            }
+            Instances::Threads { shutdown, .. } => shutdown.cancel(),
+        }
+    }
+
+    /// The child process of an instance (tests kill and freeze stages by it).
+    pub fn child_mut(&mut self, name: &str) -> Option<&mut Child> {
+        match &mut self.instances {
+            Instances::Processes(c) => c.iter_mut().find(|(n, _)| n == name).map(|(_, c)| c),
+            Instances::Threads { .. } => None,
         }
     }
 }
 
-impl Drop for ProcessGraph {
+/// The drive bridge stays last (it is the source the watcher tells apart).
+fn source_index<T>(v: &[(String, T)]) -> usize {
+    v.iter().position(|(n, _)| n.starts_with(DriveBridge::NAME)).unwrap_or(v.len())
+}
+
+impl Drop for Running {
     fn drop(&mut self) {
         self.shutdown();
     }
 }
 
-/// Cancels the in-process graph when dropped.
-pub struct InProcessGraph {
-    pub shutdown: CancellationToken,
-    pub tasks: Vec<(String, StageHandle)>,
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{Args, FromArgMatches};
 
-impl Drop for InProcessGraph {
-    fn drop(&mut self) {
-        self.shutdown.cancel();
+    fn parse<A: Args + FromArgMatches>(argv: &[String]) -> A {
+        let cmd = A::augment_args(clap::Command::new("t"));
+        let m = cmd.try_get_matches_from(std::iter::once("t".to_string()).chain(argv.iter().cloned())).unwrap();
+        A::from_arg_matches(&m).unwrap()
     }
-}
 
-/// Each stage's flags exactly as its binary parses them (minus the Zenoh flags): the
-/// in-process graph parses the same argument lists the process graph passes on, so both
-/// run the same configuration.
-mod stage_cli {
-    use clap::Parser;
-    use wrenchflow_bus::RobotArgs;
-
-    #[derive(Parser, Debug)]
-    pub struct DriveBridge {
-        #[command(flatten)]
-        pub robot: RobotArgs,
-        #[command(flatten)]
-        pub bridge: wrenchflow_drive_bridge::BridgeArgs,
-    }
-    #[derive(Parser, Debug)]
-    pub struct Dynamics {
-        #[command(flatten)]
-        pub robot: RobotArgs,
-        #[command(flatten)]
-        pub dynamics: wrenchflow_dynamics::DynamicsArgs,
-    }
-    #[derive(Parser, Debug)]
-    pub struct Estimator {
-        #[command(flatten)]
-        pub robot: RobotArgs,
-        #[command(flatten)]
-        pub estimator: wrenchflow_estimator::EstimatorArgs,
-    }
-    #[derive(Parser, Debug)]
-    pub struct WrenchMapper {
-        #[arg(long, default_value = "ur5")]
-        pub robot_name: String,
-        #[command(flatten)]
-        pub mapper: wrenchflow_wrench_mapper::MapperArgs,
-    }
-    #[derive(Parser, Debug)]
-    pub struct SafetyMonitor {
-        #[command(flatten)]
-        pub robot: RobotArgs,
-        #[command(flatten)]
-        pub safety: wrenchflow_safety_monitor::SafetyArgs,
-    }
-    #[derive(Parser, Debug)]
-    pub struct ForceController {
-        #[command(flatten)]
-        pub robot: RobotArgs,
-        #[command(flatten)]
-        pub controller: wrenchflow_force_controller::ForceControllerArgs,
-    }
-}
-
-fn parse<P: clap::Parser>(bin: &str, args: &[String]) -> anyhow::Result<P> {
-    P::try_parse_from(std::iter::once(bin.to_string()).chain(args.iter().cloned())).map_err(|e| anyhow::anyhow!("{bin} flags: {e}"))
-}
-
-/// A stage of an in-process graph: its own thread, so it is stopped by `shutdown` and
-/// watched by `is_finished`.
-pub type StageHandle = std::thread::JoinHandle<anyhow::Result<()>>;
-
-/// Runs a stage on its own thread with its own runtime. Zenoh delivers a local put by
-/// calling the subscriber's handler in the publisher's thread, and a full FIFO blocks that
-/// thread until the consumer drains it. With every stage a task of one shared runtime, a
-/// consumer that had fallen behind (a loaded host) could so block every worker, and then
-/// never run again: a deadlock, seen in `tests/graph_replay.rs`. One thread per stage keeps
-/// the back-pressure what it is between processes — the publisher waits, the consumer runs.
-fn on_own_thread<F>(bin: &str, stage: F) -> anyhow::Result<StageHandle>
-where
-    F: std::future::Future<Output = anyhow::Result<()>> + Send + 'static,
-{
-    // Multi-thread with one worker, not current-thread: Zenoh refuses the current-thread
-    // scheduler for its blocking calls, and the stages' status reporters run beside them.
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .thread_name(format!("{bin}-rt"))
-        .enable_all()
-        .build()
-        .map_err(|e| anyhow::anyhow!("{bin}: starting its runtime: {e}"))?;
-    std::thread::Builder::new()
-        .name(bin.to_string())
-        .spawn(move || rt.block_on(stage))
-        .map_err(|e| anyhow::anyhow!("{bin}: starting its thread: {e}"))
-}
-
-/// Starts one stage on its own thread on a shared session, from its binary's flags.
-pub fn spawn_stage(bin: &str, args: &[String], session: &zenoh::Session, shutdown: &CancellationToken) -> anyhow::Result<StageHandle> {
-    let session = session.clone();
-    let shutdown = shutdown.clone();
-    match bin {
-        "drive-bridge" => {
-            let c: stage_cli::DriveBridge = parse(bin, args)?;
-            let robot = c.robot.load()?;
-            let (config, source) = c.bridge.build(&robot, &c.robot.wire_name(&robot))?;
-            on_own_thread(bin, async move { wrenchflow_drive_bridge::run(session, config, source, shutdown).await.map(|_| ()) })
+    /// Every stage's flags survive `to_argv` → clap, so the process graph runs exactly
+    /// the configuration the in-process graph builds from the structs.
+    #[test]
+    fn stage_args_round_trip_through_their_command_lines() {
+        let mut g = Graph::parse(include_str!("../../../graphs/demo.toml")).unwrap();
+        g.estimators.push(EstimatorStageArgs {
+            estimator: wrenchflow_core::stage::EstimatorArgs {
+                estimator: "direct".into(),
+                gain: vec![60.0, 1.0 / 3.0],
+                cutoff: Some(7.5),
+                stiction_band: 0.1,
+                ..Default::default()
+            },
+            rate: 500.0,
+            id: Some("d-1".into()),
+        });
+        g.wrench_mapper.standby = vec!["momentum".into(), "d-1".into()];
+        g.wrench_mapper.wrench_prior = Some("off".into());
+        if let Some(fc) = g.force_controller.as_mut() {
+            fc.setpoint = vec![-5.0];
+            fc.no_safety = true;
         }
-        "dynamics" => {
-            let c: stage_cli::Dynamics = parse(bin, args)?;
-            let robot = c.robot.load()?;
-            let (config, model) = c.dynamics.build(&robot, &c.robot.wire_name(&robot))?;
-            on_own_thread(bin, wrenchflow_dynamics::run(session, config, model, shutdown))
+        g.robot.params = Some(concat!(env!("CARGO_MANIFEST_DIR"), "/../core/robots/ur5_ntnu_params.toml").into());
+        for s in g.stages(&["wf/x/alive/test/*".into()]).unwrap() {
+            let argv = s.argv();
+            let back = match &s {
+                StageSpec::DriveBridge(_) => StageSpec::DriveBridge(parse(&argv)),
+                StageSpec::Dynamics(_) => StageSpec::Dynamics(parse(&argv)),
+                StageSpec::Estimator(_) => StageSpec::Estimator(parse(&argv)),
+                StageSpec::WrenchMapper(_) => StageSpec::WrenchMapper(parse(&argv)),
+                StageSpec::SafetyMonitor(_) => StageSpec::SafetyMonitor(parse(&argv)),
+                StageSpec::ForceController(_) => StageSpec::ForceController(parse(&argv)),
+            };
+            assert_eq!(back, s, "{argv:?}");
         }
-        "estimator" => {
-            let c: stage_cli::Estimator = parse(bin, args)?;
-            let robot = c.robot.load()?;
-            let est = c.estimator.build_for(&robot)?;
-            let config = wrenchflow_estimator::EstimatorConfig { robot: c.robot.wire_name(&robot), id: c.estimator.id() };
-            on_own_thread(bin, wrenchflow_estimator::run(session, config, est, shutdown))
-        }
-        "wrench-mapper" => {
-            let c: stage_cli::WrenchMapper = parse(bin, args)?;
-            let config = c.mapper.config(&c.robot_name)?;
-            on_own_thread(bin, wrenchflow_wrench_mapper::run(session, config, shutdown))
-        }
-        "safety-monitor" => {
-            let c: stage_cli::SafetyMonitor = parse(bin, args)?;
-            let config = c.safety.resolve(&c.robot)?;
-            on_own_thread(bin, wrenchflow_safety_monitor::run(session, config, shutdown))
-        }
-        "force-controller" => {
-            let c: stage_cli::ForceController = parse(bin, args)?;
-            let robot = c.robot.load()?;
-            let config = c.controller.build(&c.robot.wire_name(&robot))?;
-            on_own_thread(bin, wrenchflow_force_controller::run(session, config, robot, shutdown))
-        }
-        other => anyhow::bail!("unknown stage {other}"),
-    }
-}
-
-impl InProcessGraph {
-    /// Every stage as a task of this process on one shared session (the hot path on one
-    /// Pi), in the same order and with the same flags as `ProcessGraph`.
-    pub fn spawn(spec: &GraphSpec, session: &zenoh::Session, extra_wait: &[String]) -> anyhow::Result<Self> {
-        let shutdown = CancellationToken::new();
-        let mut tasks = Vec::new();
-        for (bin, _zenoh, args) in ProcessGraph::stage_lines(spec, extra_wait) {
-            let handle = spawn_stage(&bin, &args, session, &shutdown)?;
-            tasks.push((bin, handle));
-        }
-        Ok(InProcessGraph { shutdown, tasks })
+        assert_eq!(parse::<RobotArgs>(&to_argv(&g.robot)), g.robot);
+        let z = g.stage_zenoh(3);
+        assert_eq!(parse::<ZenohArgs>(&z.to_cli()), z);
+        // And the file form.
+        assert_eq!(Graph::parse(&g.to_toml()).unwrap(), g);
     }
 
-    /// The drive bridge (last task) finished.
-    pub fn source_finished(&self) -> bool {
-        self.tasks.last().is_some_and(|(_, t)| t.is_finished())
-    }
-
-    /// A stage other than the source that ended.
-    pub fn crashed(&self) -> Option<String> {
-        let n = self.tasks.len();
-        self.tasks.iter().take(n.saturating_sub(1)).find(|(_, t)| t.is_finished()).map(|(b, _)| b.clone())
+    #[test]
+    fn bad_graphs_are_refused_with_the_field_named() {
+        let base = "[drive_bridge]\nsim = \"demo\"\n";
+        assert!(Graph::parse(base).is_ok());
+        for (text, want) in [
+            ("[drive_bridge]\n", "exactly one of sim"),
+            (&format!("{base}[[estimator]]\nid = \"a\"\n[[estimator]]\nid = \"a\"\n"), "appears twice"),
+            (&format!("{base}[wrench_mapper]\nactive = \"nope\"\n"), "not in the graph"),
+            (&format!("{base}[dynamics]\nrat = 3\n"), "unknown field"),
+            (&format!("{base}[[estimator]]\nid = \"a/b\"\n"), "without '/'"),
+        ] {
+            let e = Graph::parse(text).unwrap_err().to_string();
+            assert!(e.contains(want), "{text:?}: {e}");
+        }
     }
 }

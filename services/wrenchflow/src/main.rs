@@ -102,41 +102,20 @@ enum Command {
         #[arg(long)]
         with_controller: bool,
     },
-    /// Start the graph (all six stages, any number of estimators) until interrupted.
+    /// Start a graph until interrupted: from a graph file (--graph), or from the shorthand
+    /// flags (all six stages, any number of estimators).
     Up {
+        /// A graph file (TOML; e.g. graphs/demo.toml): every stage instance with its flags.
+        #[arg(long, value_name = "FILE", conflicts_with_all = ["sim", "replay", "estimators", "active", "standby", "rate", "no_controller", "wrench_prior"])]
+        graph: Option<PathBuf>,
         #[command(flatten)]
-        robot: RobotArgs,
-        /// Simulator scenario (shipped name or TOML path).
-        #[arg(long, conflicts_with = "replay")]
-        sim: Option<String>,
-        /// Recording to replay.
-        #[arg(long)]
-        replay: Option<PathBuf>,
-        /// Replay in a loop.
-        #[arg(long = "loop")]
-        looping: bool,
-        /// Estimator instances, ALGO[:ID] (repeatable) [default: momentum].
-        #[arg(long = "estimator")]
-        estimators: Vec<String>,
-        /// Id of the active estimator [default: the first].
-        #[arg(long)]
-        active: Option<String>,
-        /// Nominal rate, Hz [default: the scenario's for sim (a different one is refused), the recording's for replay].
-        #[arg(long)]
-        rate: Option<f64>,
-        /// Without the force controller.
-        #[arg(long)]
-        no_controller: bool,
-        /// First loopback TCP port.
-        #[arg(long, default_value_t = 17447)]
-        port: u16,
+        args: wrenchflow::up::UpArgs,
         /// All stages as tasks of this process sharing one Zenoh session.
         #[arg(long)]
         in_process: bool,
-        /// The wrench mapper's prior, F,M or off, as on `estimate` [default: 30,3 when the
-        /// robot carries identified torque σ (--params), else the damped pseudo-inverse].
-        #[arg(long, value_name = "F,M|off")]
-        wrench_prior: Option<String>,
+        /// Print the graph (TOML) instead of starting it.
+        #[arg(long)]
+        print: bool,
     },
     /// The main job: the six binaries and the simulator on loopback — free motion, a
     /// collision that must stop the arm, a reset, then 30 s of force control at 40 N —
@@ -187,8 +166,8 @@ enum Command {
     Monitor {
         #[command(flatten)]
         zenoh: ZenohArgs,
-        /// Robot name in the key expressions [default: the one robot whose graph is running].
-        #[arg(long)]
+        /// The robot's name on the wire [default: the one robot whose graph is running].
+        #[arg(long = "name", value_name = "NAME")]
         robot: Option<String>,
         /// One JSON object per active sample (seq, estimator, wrench, tau_ext, safety, stamps).
         #[arg(long)]
@@ -212,8 +191,8 @@ enum Command {
         /// HTTP address to serve the page on, e.g. 127.0.0.1:8080 (port 0: any free port).
         #[arg(long = "listen", value_name = "ADDR", default_value = "127.0.0.1:8080")]
         listen_http: std::net::SocketAddr,
-        /// Robot name in the key expressions [default: the one robot whose graph is running].
-        #[arg(long)]
+        /// The robot's name on the wire [default: the one robot whose graph is running].
+        #[arg(long = "name", value_name = "NAME")]
         robot: Option<String>,
         /// How long a swap waits for the wrench mapper's reply, ms.
         #[arg(long, default_value_t = 3000)]
@@ -223,8 +202,8 @@ enum Command {
     Record {
         #[command(flatten)]
         zenoh: ZenohArgs,
-        /// Robot name in the key expressions (default: every robot, wf/**).
-        #[arg(long)]
+        /// The robot's name on the wire (default: every robot, wf/**).
+        #[arg(long = "name", value_name = "NAME")]
         robot: Option<String>,
         #[arg(short = 'o', long)]
         output: PathBuf,
@@ -240,8 +219,8 @@ enum Command {
     Swap {
         #[command(flatten)]
         zenoh: ZenohArgs,
-        /// Robot name on the wire [default: the only robot running, from its liveliness tokens].
-        #[arg(long)]
+        /// The robot's name on the wire [default: the only robot running, from its liveliness tokens].
+        #[arg(long = "name", value_name = "NAME")]
         robot: Option<String>,
         /// Id of the estimator instance to make active.
         #[arg(long)]
@@ -258,9 +237,9 @@ enum SafetyCommand {
     Reset {
         #[command(flatten)]
         zenoh: ZenohArgs,
-        /// Robot name on the wire.
-        #[arg(long, default_value = "ur5")]
-        robot_name: String,
+        /// The robot's name on the wire [default: the only robot running, from its liveliness tokens].
+        #[arg(long)]
+        name: Option<String>,
         /// Why the stop may be cleared (logged with the event).
         #[arg(long)]
         reason: String,
@@ -324,71 +303,26 @@ async fn main() -> anyhow::Result<()> {
             wrenchflow::estimate::write(&output, &outcome)?;
             eprintln!("wrote {} rows to {} ({} rejected)", outcome.rows.len(), output.display(), outcome.rejected.len());
         }
-        Command::Up {
-            robot: robot_args,
-            sim,
-            replay,
-            looping,
-            estimators,
-            active,
-            rate,
-            no_controller,
-            port,
-            in_process,
-            wrench_prior,
-        } => {
-            let robot_args = if robot_args.robot.is_none() && robot_args.urdf.is_none() { RobotArgs::preset("ur5") } else { robot_args };
-            let robot = robot_args.load()?;
-            let wire = robot_args.wire_name(&robot);
-            // The simulator publishes at its scenario's period, whatever the stages are told:
-            // its rate is the graph's, and a --rate that disagrees is refused (the stages'
-            // filters would be designed for the wrong rate).
-            let (source, default_rate) = match (sim, replay) {
-                (Some(_), Some(_)) => anyhow::bail!("--sim and --replay exclude each other"),
-                (None, Some(p)) => {
-                    let src = wrenchflow::estimate::open_replay(&robot, &wire, &p)?;
-                    let r = wrenchflow::estimate::nominal_rate(None, &src);
-                    (wrenchflow::graph::SourceSpec::Replay { path: p, speed: 1.0, fast: false, looping }, r)
-                }
-                (s, None) => {
-                    let s = s.unwrap_or_else(|| "free_motion".into());
-                    let sc = wrenchflow_core::sim::Scenario::load(&s).map_err(|e| anyhow::anyhow!("--sim {s}: {e}"))?;
-                    let r = 1.0 / sc.period_s;
-                    if let Some(given) = rate {
-                        if (given - r).abs() > 1e-6 * r {
-                            anyhow::bail!("--rate {given} disagrees with scenario {s}, which publishes every {} s ({r} Hz)", sc.period_s);
-                        }
+        Command::Up { graph, args, in_process, print } => {
+            let mut g = match graph {
+                Some(path) => {
+                    if args.robot != RobotArgs::default() || args.looping {
+                        anyhow::bail!("--graph: the file names the robot and the source; give them there");
                     }
-                    (wrenchflow::graph::SourceSpec::Sim { scenario: s, duration: None }, r)
+                    wrenchflow::graph::Graph::load(&path)?
                 }
+                None => args.graph()?,
             };
-            let mut ests = Vec::new();
-            for e in if estimators.is_empty() { vec!["momentum".to_string()] } else { estimators } {
-                ests.push(wrenchflow::graph::EstimatorSpec::parse(&e)?);
+            if let Some(p) = args.port {
+                g.base_port = p;
             }
-            let active = active.unwrap_or_else(|| ests[0].id.clone());
-            if !ests.iter().any(|e| e.id == active) {
-                anyhow::bail!("--active {active}: no such estimator id");
+            if print {
+                print!("{}", g.to_toml());
+                return Ok(());
             }
-            let spec = wrenchflow::graph::GraphSpec {
-                robot: robot_args,
-                wire_name: wire,
-                source,
-                estimators: ests,
-                active,
-                rate: rate.unwrap_or(default_rate),
-                dynamics_extra: Vec::new(),
-                mapper_extra: wrenchflow::estimate::mapper_flags(
-                    wrenchflow::estimate::wrench_prior_for(&robot, wrench_prior.as_deref())?.as_ref(),
-                ),
-                safety_extra: Vec::new(),
-                force_controller: if no_controller { None } else { Some(Vec::new()) },
-                base_port: port,
-                safety_monitor: true,
-            };
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
-            wrenchflow::up::up(&spec, in_process, shutdown).await?;
+            wrenchflow::up::up(&g, in_process, shutdown).await?;
         }
         Command::Demo { keep_running, port, contact_s, setpoint } => {
             let opts = wrenchflow::demo::DemoOptions { base_port: port, keep_running, contact_s, setpoint_n: setpoint };
@@ -415,8 +349,12 @@ async fn main() -> anyhow::Result<()> {
                 .map_err(|e| anyhow::anyhow!(e))?;
             outln!("wrote {}", output.display());
         }
-        Command::Safety { command: SafetyCommand::Reset { zenoh, robot_name, reason } } => {
+        Command::Safety { command: SafetyCommand::Reset { zenoh, name, reason } } => {
             let session = open_session(&zenoh).await?;
+            let robot_name = match name {
+                Some(n) => n,
+                None => wrenchflow_bus::swap::single_robot(&session, Duration::from_secs(3)).await.map_err(|e| anyhow::anyhow!(e))?,
+            };
             let reply = wrenchflow_safety_monitor::reset(&session, &robot_name, &reason).await?;
             outln!("{reply}");
         }

@@ -4,7 +4,7 @@
 //! `--json` (one object per active sample) for scripts.
 //!
 //! [`Watch`] is the state both this view and the web dashboard (`dashboard.rs`) are built
-//! on; [`Feed`] merges the few streams it needs into one queue; [`request_swap`] is the
+//! on; [`Feed`] merges the few streams it needs into one queue; [`wrenchflow_bus::swap::request`] is the
 //! client side of the mapper's swap query.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
@@ -55,28 +55,6 @@ pub async fn discover_robot(session: &Session, wait: Duration) -> anyhow::Result
             ),
             _ => anyhow::bail!("several robots are running ({}); pick one with --robot", robots.into_iter().collect::<Vec<_>>().join(", ")),
         }
-    }
-}
-
-/// Asks the wrench mapper of `keys` to make `to` the active estimator (a query on
-/// `Keys::swap()` with the id as payload). `Ok` carries the mapper's reply (`swapped a ->
-/// b at seq N` or `already active`), `Err` its refusal or that nobody answered.
-pub async fn request_swap(session: &Session, keys: &Keys, to: &str, timeout: Duration) -> Result<String, String> {
-    let key = keys.swap();
-    let replies = session.get(key.clone()).payload(to.to_string()).timeout(timeout).await.map_err(|e| format!("querying {key}: {e}"))?;
-    match replies.recv_async().await {
-        Ok(reply) => match reply.result() {
-            Ok(sample) => Ok(text(sample.payload())),
-            Err(err) => Err(text(err.payload())),
-        },
-        Err(_) => Err(format!("no wrench mapper answered the swap query on {key} within {} ms", timeout.as_millis())),
-    }
-}
-
-fn text(z: &zenoh::bytes::ZBytes) -> String {
-    match z.try_to_string() {
-        Ok(s) => s.into_owned(),
-        Err(_) => format!("<{} bytes, not UTF-8>", z.len()),
     }
 }
 

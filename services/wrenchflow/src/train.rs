@@ -4,11 +4,12 @@
 use std::path::PathBuf;
 
 use wrenchflow_bus::RobotArgs;
-use wrenchflow_core::dynamics::ModelStage;
 use wrenchflow_core::learn::metrics::{format_row, header};
 use wrenchflow_core::learn::svr_train::{self, Recording, TrainOptions, TrainReport};
 
-use crate::estimate::{nominal_rate, open_replay, PipelineArgs};
+use wrenchflow_core::stage::{DynamicsArgs, FilterArgs, RateArgs};
+
+use crate::estimate::open_replay;
 
 #[derive(clap::Subcommand, Debug)]
 pub enum Train {
@@ -53,13 +54,13 @@ pub struct SvrTrainArgs {
     /// Seed of every random choice (same seed, same files: same model).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Nominal rate, Hz [default: from each recording's median period].
-    #[arg(long)]
-    pub rate: Option<f64>,
-    /// The dynamics stage's velocity low-pass, Hz: give `estimate`/`run` the same, so the
-    /// velocity input is computed the same way [default: as reported].
-    #[arg(long)]
-    pub qd_cutoff: Option<f64>,
+    /// Each recording's rate [default: its median period], as in `estimate`.
+    #[command(flatten)]
+    pub rate: RateArgs,
+    /// The dynamics stage's filters: give `estimate`/`run` the same, so the velocity input
+    /// is computed the same way.
+    #[command(flatten)]
+    pub filter: FilterArgs,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -74,13 +75,11 @@ pub fn run(cmd: Train) -> anyhow::Result<()> {
 
 fn load(robot: &wrenchflow_core::model::Robot, wire: &str, args: &SvrTrainArgs, paths: &[PathBuf]) -> anyhow::Result<Vec<Recording>> {
     let mut out = Vec::new();
-    let pipeline = PipelineArgs { rate: args.rate, qd_cutoff: args.qd_cutoff, ..PipelineArgs::default() };
+    let dynamics = DynamicsArgs { filter: args.filter.clone(), ..Default::default() };
     for p in paths {
         let mut src = open_replay(robot, wire, p)?;
-        let rate = nominal_rate(pipeline.rate, &src);
-        let dynamics = pipeline.dynamics_args(rate);
-        let (_, model) = dynamics.build(robot, wire)?;
-        let mut stage = ModelStage::new(model, dynamics.stage_config()?).map_err(|e| anyhow::anyhow!(e))?;
+        let rate = args.rate.nominal(&src);
+        let mut stage = dynamics.model_stage(robot, rate)?;
         let rec = svr_train::collect(&p.display().to_string(), &mut src, &mut stage).map_err(|e| anyhow::anyhow!(e))?;
         if rec.rejected > 0 {
             eprintln!("{}: {} samples rejected by the dynamics stage (skipped)", p.display(), rec.rejected);

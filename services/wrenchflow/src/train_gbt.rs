@@ -15,7 +15,9 @@ use wrenchflow_core::dynamics::gbt::TrainingSet;
 use wrenchflow_core::dynamics::{LearnedMode, ModelStage, RigidBodyDynamics};
 use wrenchflow_core::learn::gbt::{self, Dataset, Fit, GbtModel, GbtOptions};
 
-use crate::estimate::{nominal_rate, open_replay, PipelineArgs};
+use wrenchflow_core::stage::{FilterArgs, RateArgs};
+
+use crate::estimate::open_replay;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainGbtArgs {
@@ -68,22 +70,12 @@ pub struct TrainGbtArgs {
     /// Seconds left out at the start of each recording (the q̈ filter's start-up).
     #[arg(long, default_value_t = 0.5)]
     pub skip: f64,
-    /// Nominal sample rate, Hz [default: each recording's median period], as in `estimate`.
-    #[arg(long)]
-    pub rate: Option<f64>,
-    /// Low-pass of the reported velocity, Hz, as in `estimate` (pass the same there).
-    #[arg(long)]
-    pub qd_cutoff: Option<f64>,
-    /// Low-pass of the finite-difference acceleration, Hz, as in `estimate`.
-    #[arg(long)]
-    pub qdd_cutoff: Option<f64>,
-}
-
-impl TrainGbtArgs {
-    /// The dynamics-stage settings `estimate` would use with the same flags.
-    fn pipeline(&self) -> PipelineArgs {
-        PipelineArgs { rate: self.rate, qd_cutoff: self.qd_cutoff, qdd_cutoff: self.qdd_cutoff, ..Default::default() }
-    }
+    /// Each recording's rate [default: its median period], as in `estimate`.
+    #[command(flatten)]
+    pub rate: RateArgs,
+    /// The dynamics stage's filters, as in `estimate` (pass the same there).
+    #[command(flatten)]
+    pub filter: FilterArgs,
 }
 
 /// Per-joint fit on the training and test rows.
@@ -112,9 +104,8 @@ fn collect(
 ) -> anyhow::Result<()> {
     for (k, path) in files.iter().enumerate() {
         let mut source = open_replay(robot, wire, path)?;
-        let rate = nominal_rate(args.rate, &source);
-        let dyn_args = args.pipeline().dynamics_args(rate);
-        let mut stage = ModelStage::new(Box::new(RigidBodyDynamics::new(robot)), dyn_args.stage_config()?)
+        let rate = args.rate.nominal(&source);
+        let mut stage = ModelStage::new(Box::new(RigidBodyDynamics::new(robot)), args.filter.stage_config(rate)?)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let name = path.display().to_string();
         set.add_recording(first_index + k, &name, &mut source, &mut stage, mode, args.skip).map_err(|e| anyhow::anyhow!(e))?;

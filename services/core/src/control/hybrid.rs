@@ -59,12 +59,13 @@
 use nalgebra::{DMatrix, Matrix3, Vector3, Vector6};
 
 use super::axes::{Axis, AxisSet};
+use super::gate::SafetyGate;
 use super::ik::{IkInfo, IkIntegrator, JointLimits};
 use super::path::{LinePath, PathPoint};
 use super::pi::{Pi, PiGains};
 use crate::mapping::DampingConfig;
 use crate::model::{frame_jacobian, frame_placement, Data, Model, Robot};
-use crate::msg::{JointCommand, SafetyMode, SafetyState, Wrench};
+use crate::msg::{JointCommand, SafetyState, Wrench};
 
 /// Everything the controller is configured with. See `Default` for the reasoning behind
 /// each default.
@@ -340,6 +341,7 @@ pub struct HybridController {
     state: ControlState,
     /// Unit approach direction over the force axes (task frame, linear part only).
     approach_dir: [f64; 6],
+    gate: SafetyGate,
 }
 
 impl HybridController {
@@ -387,6 +389,7 @@ impl HybridController {
             settled_for: 0.0,
             state: ControlState::default(),
             approach_dir,
+            gate: SafetyGate::default(),
             cfg,
         })
     }
@@ -434,9 +437,30 @@ impl HybridController {
         self.running
     }
 
-    /// Applies a SafetyState: running only in SAFETY_MODE_RUNNING.
-    pub fn on_safety_state(&mut self, s: &SafetyState) {
-        self.set_running(s.mode == SafetyMode::Running as i32);
+    /// Requires a RUNNING SafetyState younger than `timeout_s` to move (`None`: no
+    /// monitor required). Until the first such state the controller holds.
+    pub fn require_safety_state(&mut self, timeout_s: Option<f64>) {
+        self.gate = SafetyGate::new(timeout_s);
+        if timeout_s.is_some() {
+            self.set_running(false);
+        }
+    }
+
+    /// Applies a SafetyState received at `now_s` (monotonic, s): running only in
+    /// SAFETY_MODE_RUNNING; a stop missed between two states still re-approaches.
+    pub fn on_safety_state(&mut self, s: &SafetyState, now_s: f64) {
+        let change = self.gate.on_state(s, now_s);
+        if change.missed_stop {
+            self.set_running(false);
+        }
+        self.set_running(change.running);
+    }
+
+    /// Holds when the gate's last RUNNING state has gone stale by `now_s`.
+    pub fn check_safety_state(&mut self, now_s: f64) {
+        if !self.gate.fresh(now_s) {
+            self.set_running(false);
+        }
     }
 
     /// Forgets everything except the configuration and the safety gate.

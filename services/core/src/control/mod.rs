@@ -10,12 +10,14 @@
 //! * [`axes`]: task axes and selections in the tool frame.
 
 pub mod axes;
+pub mod gate;
 pub mod hybrid;
 pub mod ik;
 pub mod path;
 pub mod pi;
 
 pub use axes::{Axis, AxisSet};
+pub use gate::{GateChange, SafetyGate};
 pub use hybrid::{ControlInput, ControlState, ControllerConfig, HoldReason, HybridController, Outcome, Phase, StepError};
 pub use ik::{dls_solve, IkInfo, IkIntegrator, JointLimits};
 pub use path::{LinePath, PathPoint};

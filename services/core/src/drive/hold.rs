@@ -1,0 +1,174 @@
+//! When the drive bridge holds the arm: on the safety monitor's stop order (or a
+//! protective-stop SafetyState, should the order itself be lost), on a stop order it
+//! cannot read, and by itself when the monitor's heartbeat (its SafetyState stream) falls
+//! silent for longer than the watchdog timeout. Which command reaches the drive, and
+//! which acknowledgement the monitor is owed, are decided here too, so the bridge's
+//! loop only carries out the decision. Time is any monotonic clock, in seconds.
+
+use crate::msg::{SafetyMode, SafetyState, StopCommand};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct HoldLogic {
+    /// `Some(t)`: hold when no SafetyState arrived for `t` s. `None`: no watchdog (a
+    /// graph without a safety monitor).
+    monitor_timeout_s: Option<f64>,
+    started_s: f64,
+    /// Latest command not yet applied.
+    command: Option<(Vec<f64>, Vec<f64>)>,
+    /// Stop id currently latched by the monitor (0: none).
+    stop_id: u64,
+    stop_ordered: bool,
+    /// The ack owed to the monitor.
+    pending_ack: Option<u64>,
+    last_heartbeat_s: Option<f64>,
+    heartbeat_lost: bool,
+}
+
+/// What the bridge does before its next source step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HoldDecision {
+    pub hold: bool,
+    /// The command to apply (never while holding).
+    pub command: Option<(Vec<f64>, Vec<f64>)>,
+    /// The stop id to acknowledge with the next sample.
+    pub ack: Option<u64>,
+    /// The heartbeat was lost just now (log it once).
+    pub heartbeat_lost_now: bool,
+}
+
+/// How a stop order changed the latch (for the log).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopChange {
+    Stopped,
+    Reset,
+    Unchanged,
+}
+
+impl HoldLogic {
+    /// Before the monitor has ever spoken the watchdog gives it the same timeout from
+    /// `started_s`.
+    pub fn new(monitor_timeout_s: Option<f64>, started_s: f64) -> Self {
+        HoldLogic {
+            monitor_timeout_s,
+            started_s,
+            command: None,
+            stop_id: 0,
+            stop_ordered: false,
+            pending_ack: None,
+            last_heartbeat_s: None,
+            heartbeat_lost: false,
+        }
+    }
+
+    /// A validated joint command (the bridge checks length and finiteness).
+    pub fn on_command(&mut self, q: Vec<f64>, qd: Vec<f64>) {
+        self.command = Some((q, qd));
+    }
+
+    /// A stop order: a stop latches and is acknowledged; a reset (stop = false) of the
+    /// latched id or a newer one releases it.
+    pub fn on_stop(&mut self, c: &StopCommand) -> StopChange {
+        if c.stop {
+            let change = if self.stop_id != c.stop_id || !self.stop_ordered { StopChange::Stopped } else { StopChange::Unchanged };
+            self.stop_ordered = true;
+            self.stop_id = c.stop_id;
+            self.pending_ack = Some(c.stop_id);
+            change
+        } else if c.stop_id >= self.stop_id {
+            let change = if self.stop_ordered { StopChange::Reset } else { StopChange::Unchanged };
+            self.stop_ordered = false;
+            self.stop_id = c.stop_id;
+            self.pending_ack = Some(c.stop_id);
+            change
+        } else {
+            StopChange::Unchanged
+        }
+    }
+
+    /// A stop order that could not be read is taken for a stop: fail safe.
+    pub fn on_unreadable_stop(&mut self) {
+        self.stop_ordered = true;
+    }
+
+    /// Any sample on the monitor's SafetyState stream is a heartbeat; a readable one in
+    /// protective stop also latches the stop (the order may have been lost).
+    pub fn on_safety_state(&mut self, state: Option<&SafetyState>, now_s: f64) {
+        self.last_heartbeat_s = Some(now_s);
+        if let Some(st) = state {
+            if st.mode == SafetyMode::ProtectiveStop as i32 && !self.stop_ordered {
+                self.stop_ordered = true;
+                self.stop_id = st.stop_id;
+                self.pending_ack = Some(st.stop_id);
+            }
+        }
+    }
+
+    /// Decides hold, command and ack for the next step at `now_s`.
+    pub fn poll(&mut self, now_s: f64) -> HoldDecision {
+        let lost = match self.monitor_timeout_s {
+            None => false,
+            Some(t) => now_s - self.last_heartbeat_s.unwrap_or(self.started_s) > t,
+        };
+        let heartbeat_lost_now = lost && !self.heartbeat_lost;
+        self.heartbeat_lost = lost;
+        let hold = self.stop_ordered || lost;
+        let command = self.command.take().filter(|_| !hold);
+        HoldDecision { hold, command, ack: self.pending_ack.take(), heartbeat_lost_now }
+    }
+
+    pub fn stop_ordered(&self) -> bool {
+        self.stop_ordered
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stop(stop: bool, stop_id: u64) -> StopCommand {
+        StopCommand { stop, stop_id, ..Default::default() }
+    }
+
+    #[test]
+    fn stop_latches_is_acked_once_and_a_reset_releases_it() {
+        let mut h = HoldLogic::new(None, 0.0);
+        h.on_command(vec![1.0], vec![0.0]);
+        assert_eq!(h.poll(0.0), HoldDecision { hold: false, command: Some((vec![1.0], vec![0.0])), ack: None, heartbeat_lost_now: false });
+        assert_eq!(h.on_stop(&stop(true, 3)), StopChange::Stopped);
+        assert_eq!(h.on_stop(&stop(true, 3)), StopChange::Unchanged, "a repeated order");
+        h.on_command(vec![2.0], vec![0.0]);
+        let d = h.poll(0.1);
+        assert!(d.hold && d.command.is_none(), "no command while holding");
+        assert_eq!((d.ack, h.poll(0.2).ack), (Some(3), None), "acked once");
+        assert_eq!(h.on_stop(&stop(false, 2)), StopChange::Unchanged, "a reset of an older stop");
+        assert!(h.poll(0.3).hold);
+        assert_eq!(h.on_stop(&stop(false, 3)), StopChange::Reset);
+        let d = h.poll(0.4);
+        assert!(!d.hold && d.ack == Some(3));
+    }
+
+    #[test]
+    fn watchdog_holds_on_silence_from_start_and_after_the_last_heartbeat() {
+        let mut h = HoldLogic::new(Some(0.1), 10.0);
+        assert!(!h.poll(10.05).hold, "grace from start");
+        let d = h.poll(10.2);
+        assert!(d.hold && d.heartbeat_lost_now, "never heard: lost after the timeout");
+        assert!(!h.poll(10.3).heartbeat_lost_now, "logged once");
+        h.on_safety_state(Some(&SafetyState::default()), 10.4);
+        assert!(!h.poll(10.45).hold, "heartbeat back");
+        assert!(h.poll(10.6).hold, "silent again");
+        assert!(!HoldLogic::new(None, 0.0).poll(1e6).hold, "no watchdog");
+    }
+
+    #[test]
+    fn unreadable_order_and_a_stopped_state_both_hold() {
+        let mut h = HoldLogic::new(None, 0.0);
+        h.on_unreadable_stop();
+        assert!(h.poll(0.0).hold);
+        let mut h = HoldLogic::new(None, 0.0);
+        let st = SafetyState { mode: SafetyMode::ProtectiveStop as i32, stop_id: 7, ..Default::default() };
+        h.on_safety_state(Some(&st), 0.0);
+        let d = h.poll(0.0);
+        assert!(d.hold && d.ack == Some(7), "the lost order is made up for");
+    }
+}

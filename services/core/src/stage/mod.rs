@@ -1,0 +1,134 @@
+//! The one shape every stage of the graph has. A stage names itself, is configured by
+//! typed flags (`Args`: the same struct the binary's clap parser, the graph file and the
+//! offline pipeline use) and is built from them once. A stage with one input stream and
+//! one output stream is a [`Step`]: the bus crate's `serve` runs it on Zenoh (admission,
+//! stamping, publishing, status) and `pipeline::Pipeline` chains the same `step`s in one
+//! process, so the graph and `wrenchflow estimate` compute the same numbers by
+//! construction. Nothing here touches Zenoh.
+
+pub mod args;
+pub mod dynamics;
+pub mod estimator;
+
+use std::fmt::Debug;
+
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+use crate::keys::Keys;
+use crate::model::Robot;
+use crate::msg::{Headed, MessageName};
+
+pub use args::{to_argv, RobotArgs};
+pub use dynamics::{DynamicsArgs, DynamicsStage, DynamicsStageArgs, FilterArgs, RateArgs};
+pub use estimator::{EstimatorArgs, EstimatorStage, EstimatorStageArgs};
+
+/// What a stage's flags are: parsed by clap, read from a graph file (serde, every field
+/// defaulted), compared in tests, handed to another thread.
+pub trait StageArgs:
+    clap::Args + clap::FromArgMatches + Clone + Debug + Default + PartialEq + Serialize + DeserializeOwned + Send + Sync + 'static
+{
+}
+impl<T> StageArgs for T where
+    T: clap::Args + clap::FromArgMatches + Clone + Debug + Default + PartialEq + Serialize + DeserializeOwned + Send + Sync + 'static
+{
+}
+
+/// A stage of the graph.
+pub trait Stage: Sized + Send + 'static {
+    /// The stage's name: its binary, `status/{NAME}/…`, `alive/{NAME}/…` (see `keys::stage`).
+    const NAME: &'static str;
+    /// One line for `--help`.
+    const ABOUT: &'static str;
+    type Args: StageArgs;
+
+    /// Builds the stage from its flags; errors name the flag.
+    fn build(args: &Self::Args, ctx: &StageContext) -> Result<Self, StageError>;
+    /// Instance id (status, liveliness).
+    fn instance(&self) -> &str;
+    /// The status' detail line at start-up.
+    fn detail(&self) -> String {
+        String::new()
+    }
+}
+
+/// One input message in, one output message out.
+pub trait Step: Stage {
+    type In: prost::Message + Default + Headed + MessageName;
+    type Out: prost::Message + Headed;
+    fn input_key(&self, keys: &Keys) -> String;
+    fn output_key(&self, keys: &Keys) -> String;
+    /// Steps one admitted input. A `Reject` leaves the stage as it was before.
+    fn step(&mut self, input: Self::In) -> Result<Self::Out, Reject>;
+}
+
+/// An input the stage refused: counted under `cause` in its status.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct Reject {
+    pub cause: &'static str,
+    pub message: String,
+}
+
+impl Reject {
+    pub fn new(cause: &'static str, message: impl Into<String>) -> Self {
+        Reject { cause, message: message.into() }
+    }
+}
+
+/// Why a stage could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StageError {
+    #[error("{flag}: {message}")]
+    Flag { flag: &'static str, message: String },
+    #[error("{stage} needs a robot model: give --robot R (a preset or a robot TOML) or --urdf PATH --tool-frame NAME")]
+    NeedsRobot { stage: &'static str },
+    #[error("give --robot R (a preset or a robot TOML), --urdf PATH --tool-frame NAME, or --name NAME")]
+    NoName,
+    #[error("{0}")]
+    Robot(String),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl StageError {
+    pub fn flag(flag: &'static str, message: impl std::fmt::Display) -> Self {
+        StageError::Flag { flag, message: message.to_string() }
+    }
+    pub fn invalid(message: impl std::fmt::Display) -> Self {
+        StageError::Invalid(message.to_string())
+    }
+}
+
+/// What every stage is built against: the robot model (when the flags name one) and the
+/// robot's name on the wire.
+#[derive(Clone)]
+pub struct StageContext {
+    pub robot: Option<Robot>,
+    /// `wf/{name}/…`
+    pub name: String,
+}
+
+impl StageContext {
+    /// Resolves `--robot / --urdf / --params / --name`: a model when one is named, and
+    /// the wire name from `--name`, else the model's own name.
+    pub fn from_args(args: &RobotArgs) -> Result<Self, StageError> {
+        let robot = if args.names_model() { Some(args.load()?) } else { None };
+        let name = match (&args.name, &robot) {
+            (Some(n), _) => n.clone(),
+            (None, Some(r)) => r.config.name.clone(),
+            (None, None) => return Err(StageError::NoName),
+        };
+        crate::keys::check_name(&name).map_err(|e| StageError::flag("--name", e))?;
+        Ok(StageContext { robot, name })
+    }
+
+    /// The model, for stages that cannot run without one.
+    pub fn robot(&self, stage: &'static str) -> Result<&Robot, StageError> {
+        self.robot.as_ref().ok_or(StageError::NeedsRobot { stage })
+    }
+
+    pub fn keys(&self) -> Keys {
+        Keys::new(&self.name)
+    }
+}
