@@ -34,9 +34,10 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     // samples apart, which failed over right after a swap in 3 of 4 runs on one CI-class
     // machine. Fail-over is live_swap's subject; here the deadline is as loose as the
     // mapper allows (its ring holds 256 samples), and under the monitor's 50 ms.
-    spec.mapper_extra = vec!["--deadline-samples".into(), "120".into(), "--deadline-ms".into(), "45".into()];
+    spec.wrench_mapper.deadline_samples = 120;
+    spec.wrench_mapper.deadline_ms = 45.0;
     let hub = session(&spec.hub_args()).await;
-    let _graph = spawn_graph(&spec);
+    let _graph = spawn_graph(&spec, &hub);
     wait_for_wrench(&hub, wire, Duration::from_secs(60)).await;
     let real_mapper = mapper_answers_swaps(&hub, wire).await;
     let _responder = if real_mapper {

@@ -33,11 +33,11 @@ fn estimator_args(n: usize, dir: &Path) -> Vec<PipelineArgs> {
     names.sort_by_key(|a| *a != "momentum");
     let mut out = Vec::new();
     for name in names {
-        let mut a = PipelineArgs { estimator: name.to_string(), ..Default::default() };
+        let mut a = PipelineArgs::algo(name);
         if wrenchflow_core::estimator::build(name, n, &p).is_err() {
             match name {
-                "ckf" | "akf" => a.calibration = Some(kalman_calibration(dir)),
-                "svr" => a.model = Some(svr_model(dir)),
+                "ckf" | "akf" => a.estimator.calibration = Some(kalman_calibration(dir)),
+                "svr" => a.estimator.model = Some(svr_model(dir)),
                 other => panic!("estimator {other} needs a file this test does not know how to make"),
             }
         }
@@ -102,7 +102,7 @@ async fn run_and_compare(in_process: bool) {
     let dir = std::env::temp_dir().join(format!("wf-graph-{}-{in_process}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let all_args = estimator_args(robot.model.nv, &dir);
-    let names: Vec<&str> = all_args.iter().map(|a| a.estimator.as_str()).collect();
+    let names: Vec<&str> = all_args.iter().map(|a| a.estimator.estimator.as_str()).collect();
     assert_eq!(names[0], "momentum");
     assert_eq!(names.len(), wrenchflow_core::estimator::ALGORITHMS.len(), "{names:?}");
     let (offline, stop_orders) = graph_matches_estimate(in_process, &all_args).await;
@@ -121,7 +121,7 @@ async fn graph_matches_estimate(in_process: bool, all_args: &[PipelineArgs]) -> 
     let input = fixture("collision_pulse.csv");
     let ra = robot_args();
     let robot = ra.load().unwrap();
-    let names: Vec<&str> = all_args.iter().map(|a| a.estimator.as_str()).collect();
+    let names: Vec<&str> = all_args.iter().map(|a| a.estimator.estimator.as_str()).collect();
     let offline: Vec<_> = all_args.iter().map(|a| wrenchflow::estimate::estimate(&robot, "panda", a, &input).unwrap()).collect();
     for (o, a) in offline.iter().zip(&names) {
         assert_eq!(o.rows.len(), 10_000, "{a}");
@@ -181,7 +181,7 @@ async fn in_process_graph_matches_offline_estimate() {
     run_and_compare(true).await;
 }
 
-/// Paper 003's learned dynamics in the dynamics service: `--model gbt` and `--model
+/// Paper 003's learned dynamics in the dynamics service: `--dynamics gbt` and `--dynamics
 /// rnea+gbt` with trees from `wrenchflow train gbt` (a few shallow trees on the fixture's
 /// free motion: a model to run, not to score), each graph against `estimate --dynamics`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -193,7 +193,7 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
     let rnea = wrenchflow::estimate::estimate(
         &robot_args().load().unwrap(),
         "panda",
-        &PipelineArgs { estimator: "direct".into(), ..Default::default() },
+        &PipelineArgs::algo("direct"),
         &fixture("collision_pulse.csv"),
     )
     .unwrap();
@@ -208,11 +208,11 @@ async fn learned_dynamics_graph_matches_offline_estimate() {
         cli(&["train", "gbt"], &args);
         let all_args: Vec<PipelineArgs> = ["momentum", "direct"]
             .into_iter()
-            .map(|e| PipelineArgs {
-                estimator: e.into(),
-                dynamics: Some(dynamics.into()),
-                gbt_model: Some(model.clone()),
-                ..Default::default()
+            .map(|e| {
+                let mut a = PipelineArgs::algo(e);
+                a.dynamics.dynamics = dynamics.into();
+                a.dynamics.gbt_model = Some(model.clone());
+                a
             })
             .collect();
         let (offline, _) = graph_matches_estimate(false, &all_args).await;

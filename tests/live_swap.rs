@@ -23,8 +23,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use prost::Message;
-use wrenchflow::graph::{EstimatorSpec, GraphSpec, ProcessGraph, SourceSpec};
+use wrenchflow::graph::StageSpec;
+use wrenchflow::up::estimator_spec;
 use wrenchflow_bus::RobotArgs;
+use wrenchflow_drive_bridge::BridgeArgs;
 use wrenchflow_core::msg::{ActiveEstimator, SafetyState, Status, StopCause, SwitchKind, Wrench};
 use wrenchflow_core::time::now_ns;
 use wrenchflow_integration::*;
@@ -94,30 +96,18 @@ async fn wait_healthy(session: &zenoh::Session, id: &str, timeout: Duration) {
 
 struct Graph {
     next_port: u16,
-    estimator_args: Vec<(String, Vec<String>)>,
+    spec: wrenchflow::graph::Graph,
     procs: Vec<(String, Proc)>,
 }
 
 impl Graph {
     fn spawn_estimator(&mut self, id: &str) {
         // The same flags as the graph's own estimators, on a fresh port.
-        let (_, template) = self.estimator_args.first().unwrap().clone();
-        let mut a = Vec::new();
-        let mut it = template.iter().peekable();
-        while let Some(x) = it.next() {
-            match x.as_str() {
-                "-l" | "--listen" => {
-                    it.next();
-                    a.extend(["-l".to_string(), endpoint(self.next_port)]);
-                    self.next_port += 1;
-                }
-                "--id" => {
-                    it.next();
-                    a.extend(["--id".to_string(), id.to_string()]);
-                }
-                _ => a.push(x.clone()),
-            }
-        }
+        let mut e = self.spec.estimators[0].clone();
+        e.id = Some(id.to_string());
+        let k = (self.next_port - self.spec.base_port - 1) as usize;
+        self.next_port += 1;
+        let a = self.spec.argv(k, &StageSpec::Estimator(e));
         self.procs.push((format!("estimator/{id}"), Proc::spawn("estimator", &a)));
     }
     fn proc(&mut self, name: &str) -> &mut Proc {
@@ -137,20 +127,12 @@ impl Graph {
 async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
     let _ = bin("wrenchflow");
     let p = ports(40);
-    let spec = GraphSpec {
-        robot: RobotArgs::preset("ur5"),
-        wire_name: "ur5".into(),
-        source: SourceSpec::Sim { scenario: "free_motion".into(), duration: Some(120.0) },
-        estimators: vec![EstimatorSpec::parse("momentum:a").unwrap(), EstimatorSpec::parse("momentum:b").unwrap()],
-        active: "a".into(),
-        rate: 1000.0,
-        dynamics_extra: Vec::new(),
-        mapper_extra: Vec::new(),
-        safety_extra: Vec::new(),
-        force_controller: None,
-        base_port: p[0],
-        safety_monitor: true,
-    };
+    let bridge = BridgeArgs { sim: Some("free_motion".into()), duration: Some(120.0), ..Default::default() };
+    let mut spec = wrenchflow::graph::Graph::new(RobotArgs::preset("ur5"), bridge);
+    spec.estimators = vec![estimator_spec("momentum:a").unwrap(), estimator_spec("momentum:b").unwrap()];
+    spec.wrench_mapper.active = "a".into();
+    spec.wrench_mapper.standby = vec!["a".into(), "b".into()];
+    spec.base_port = p[0];
     // The test's session is the hub the stages connect to.
     let hub = session(&spec.hub_args()).await;
     let fifo = || zenoh::handlers::FifoChannel::new(1 << 17);
@@ -169,22 +151,10 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
         collect(hub.declare_subscriber("wf/ur5/safety/events").with(fifo()).await.unwrap(), |b, _| SafetyState::decode(b).ok()?.last_event);
     let _token = hub.liveliness().declare_token("wf/ur5/alive/test/watch").await.unwrap();
 
-    let mut lines = ProcessGraph::command_lines(&spec, &["wf/ur5/alive/test/watch".to_string()]);
-    for (bin, args) in &mut lines {
-        if bin == "wrench-mapper" {
-            args.extend(["--standby".to_string(), "a,b".to_string()]);
-        }
-    }
-    let estimator_args: Vec<(String, Vec<String>)> = lines.iter().filter(|(b, _)| b == "estimator").cloned().collect();
-    let mut g = Graph { next_port: p[20], estimator_args, procs: Vec::new() };
-    for (bin, args) in &lines {
-        let name = if bin == "estimator" {
-            let i = args.iter().position(|a| a == "--id").unwrap();
-            format!("estimator/{}", args[i + 1])
-        } else {
-            bin.clone()
-        };
-        g.procs.push((name, Proc::spawn(bin, args)));
+    let lines = spec.command_lines(&["wf/ur5/alive/test/watch".to_string()]).unwrap();
+    let mut g = Graph { next_port: p[20], spec: spec.clone(), procs: Vec::new() };
+    for (name, bin, args) in &lines {
+        g.procs.push((name.clone(), Proc::spawn(bin, args)));
     }
     let stops = |events: &Log<wrenchflow_core::msg::SafetyEvent>| -> Vec<wrenchflow_core::msg::SafetyEvent> {
         events

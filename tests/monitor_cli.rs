@@ -17,7 +17,7 @@ async fn monitor_json_and_text_view_on_the_live_graph() {
     let wire = "ur5mon";
     let spec = sim_graph_spec(wire, p[0], 60.0);
     let hub = session(&spec.hub_args()).await;
-    let _graph = spawn_graph(&spec);
+    let _graph = spawn_graph(&spec, &hub);
     wait_for_wrench(&hub, wire, Duration::from_secs(60)).await;
     let hub_ep = spec.hub_endpoint();
 
@@ -60,7 +60,7 @@ async fn monitor_json_and_text_view_on_the_live_graph() {
 
     // The text view (a pipe gets one view per refresh, separated by ----).
     let out = Command::new(bin("wrenchflow"))
-        .args(["monitor", "--robot", wire, "--duration", "3", "--refresh-ms", "500", "-e", &hub_ep, "-l", &endpoint(p[10])])
+        .args(["monitor", "--name", wire, "--duration", "3", "--refresh-ms", "500", "-e", &hub_ep, "-l", &endpoint(p[10])])
         .arg("--no-multicast-scouting")
         .stdin(Stdio::null())
         .output()

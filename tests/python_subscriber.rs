@@ -18,7 +18,7 @@ async fn python_subscriber_decodes_live_wrench_samples() {
     let wire = "ur5py";
     let spec = sim_graph_spec(wire, p[0], 60.0);
     let hub = session(&spec.hub_args()).await;
-    let _graph = spawn_graph(&spec);
+    let _graph = spawn_graph(&spec, &hub);
     wait_for_wrench(&hub, wire, Duration::from_secs(60)).await;
 
     let script = workspace_root().join("examples/python/subscribe_wrench.py");

@@ -32,7 +32,7 @@ fn start_recorder(port: u16, hub: u16, out: &std::path::Path) -> Proc {
     // Subcommand flags come after the subcommand.
     let mut v = vec!["record".to_string()];
     v.extend(node_args(port, Some(hub)).to_cli());
-    v.extend(args(&["--robot", "ur5", "--flush-ms", "200", "-o", out.to_str().unwrap()]));
+    v.extend(args(&["--name", "ur5", "--flush-ms", "200", "-o", out.to_str().unwrap()]));
     Proc::spawn("wrenchflow", &v)
 }
 

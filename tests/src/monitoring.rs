@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
-use wrenchflow::graph::{EstimatorSpec, GraphSpec, ProcessGraph, SourceSpec};
+use wrenchflow::graph::{Graph, Running};
+use wrenchflow::up::estimator_spec;
+use wrenchflow_drive_bridge::BridgeArgs;
 use wrenchflow_bus::RobotArgs;
 
 /// The two estimator instances of the monitoring graphs: the same observer at two gains,
@@ -19,32 +21,24 @@ pub const EST_B: &str = "obs-b";
 
 /// The simulated UR5 at 1 kHz (free motion) with two estimators, `EST_A` active, as six
 /// real processes around the hub `base_port`; `wire` is the robot's name on the wire.
-pub fn sim_graph_spec(wire: &str, base_port: u16, seconds: f64) -> GraphSpec {
-    let mut a = EstimatorSpec::parse(&format!("momentum:{EST_A}")).unwrap();
-    a.extra = vec!["--gain".into(), "60".into()];
-    let mut b = EstimatorSpec::parse(&format!("momentum:{EST_B}")).unwrap();
-    b.extra = vec!["--gain".into(), "25".into()];
-    GraphSpec {
-        robot: RobotArgs { name: Some(wire.to_string()), ..RobotArgs::preset("ur5") },
-        wire_name: wire.to_string(),
-        source: SourceSpec::Sim { scenario: "free_motion".into(), duration: Some(seconds) },
-        estimators: vec![a, b],
-        active: EST_A.into(),
-        rate: 1000.0,
-        dynamics_extra: Vec::new(),
-        mapper_extra: Vec::new(),
-        safety_extra: Vec::new(),
-        force_controller: None,
-        base_port,
-        safety_monitor: true,
-    }
+pub fn sim_graph_spec(wire: &str, base_port: u16, seconds: f64) -> Graph {
+    let mut a = estimator_spec(&format!("momentum:{EST_A}")).unwrap();
+    a.estimator.gain = vec![60.0];
+    let mut b = estimator_spec(&format!("momentum:{EST_B}")).unwrap();
+    b.estimator.gain = vec![25.0];
+    let bridge = BridgeArgs { sim: Some("free_motion".into()), duration: Some(seconds), ..Default::default() };
+    let mut g = Graph::new(RobotArgs { name: Some(wire.to_string()), ..RobotArgs::preset("ur5") }, bridge);
+    g.estimators = vec![a, b];
+    g.wrench_mapper.active = EST_A.into();
+    g.base_port = base_port;
+    g
 }
 
 /// Starts the graph; the caller keeps the hub session (`spec.hub_args()`) open, since
 /// every child connects to it.
-pub fn spawn_graph(spec: &GraphSpec) -> ProcessGraph {
+pub fn spawn_graph(spec: &Graph, hub: &zenoh::Session) -> Running {
     let _ = crate::bin("drive-bridge"); // builds the workspace's binaries once
-    ProcessGraph::spawn(spec).expect("starting the graph")
+    Running::start(spec, hub, &[], false, &[]).expect("starting the graph")
 }
 
 /// Waits until the active stream carries samples (the graph is up and past its start).
