@@ -104,8 +104,8 @@ impl Default for MapperArgs {
         MapperArgs {
             active: s.active,
             standby: Vec::new(),
-            deadline_samples: default_deadline_samples(),
-            deadline_ms: default_deadline_ms(),
+            deadline_samples: s.deadline_samples,
+            deadline_ms: s.deadline_s * 1e3,
             fresh_ms: s.fresh_s * 1e3,
             fault_hold_ms: s.fault_hold_s * 1e3,
             damping_epsilon: d.epsilon,
@@ -508,6 +508,8 @@ mod tests {
         .unwrap();
         assert_eq!(cli, a);
         let c = a.config(&StageContext { robot: None, name: "ur5".into() }).unwrap();
+        // One set of defaults: the library's are the binary's.
+        assert_eq!(c.selector, SelectorConfig::new("momentum", &[]));
         assert_eq!((c.selector.deadline_s, c.selector.deadline_samples), (0.020, 20));
     }
 }

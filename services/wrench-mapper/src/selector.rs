@@ -55,12 +55,14 @@ pub struct SelectorConfig {
 }
 
 impl SelectorConfig {
+    /// The defaults the mapper's flags have: the deadlines at `DEADLINE_FRACTION` of the
+    /// safety monitor's staleness deadline.
     pub fn new(active: &str, standby: &[String]) -> Self {
         SelectorConfig {
             active: active.to_string(),
             standby: standby.to_vec(),
-            deadline_samples: 5,
-            deadline_s: 0.010,
+            deadline_samples: crate::default_deadline_samples(),
+            deadline_s: crate::default_deadline_ms() / 1e3,
             fresh_s: 0.050,
             fault_hold_s: 0.100,
             ring: 256,
@@ -566,7 +568,9 @@ mod tests {
 
     fn two(standby: &[&str]) -> Selector {
         let sb: Vec<String> = standby.iter().map(|s| s.to_string()).collect();
-        let mut s = Selector::new(SelectorConfig::new("a", &sb)).unwrap();
+        // The tight deadlines these cases were written for (the defaults are 20 / 20 ms).
+        let cfg = SelectorConfig { deadline_samples: 5, deadline_s: 0.010, ..SelectorConfig::new("a", &sb) };
+        let mut s = Selector::new(cfg).unwrap();
         s.on_liveliness("a", true, 0.0);
         s.on_liveliness("b", true, 0.0);
         s

@@ -5,12 +5,10 @@
 pub mod out;
 pub mod calibrate;
 pub mod compare;
-pub mod dashboard;
 pub mod demo;
 pub mod estimate;
 pub mod graph;
 pub mod identify;
-pub mod monitor;
 pub mod record;
 pub mod run;
 pub mod timing;

@@ -187,7 +187,7 @@ enum Command {
         /// Zenoh flags as elsewhere, except that the Zenoh listen endpoint is
         /// --zenoh-listen: --listen is the page's address.
         #[command(flatten)]
-        zenoh: wrenchflow::dashboard::DashboardZenohArgs,
+        zenoh: wrenchflow_observe::dashboard::DashboardZenohArgs,
         /// HTTP address to serve the page on, e.g. 127.0.0.1:8080 (port 0: any free port).
         #[arg(long = "listen", value_name = "ADDR", default_value = "127.0.0.1:8080")]
         listen_http: std::net::SocketAddr,
@@ -380,25 +380,25 @@ async fn main() -> anyhow::Result<()> {
             let session = open_session(&zenoh).await?;
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
-            let opts = wrenchflow::monitor::MonitorOptions {
+            let opts = wrenchflow_observe::monitor::MonitorOptions {
                 robot,
                 json,
                 count,
                 duration: duration.map(Duration::from_secs_f64),
                 refresh: Duration::from_millis(refresh_ms),
             };
-            wrenchflow::monitor::monitor(session, opts, shutdown).await?;
+            wrenchflow_observe::monitor::monitor(session, opts, shutdown).await?;
         }
         Command::Dashboard { zenoh, listen_http, robot, swap_timeout_ms } => {
             let session = open_session(&zenoh.into_zenoh_args()).await?;
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
-            let opts = wrenchflow::dashboard::DashboardOptions {
+            let opts = wrenchflow_observe::dashboard::DashboardOptions {
                 listen: listen_http,
                 robot,
                 swap_timeout: Duration::from_millis(swap_timeout_ms),
             };
-            wrenchflow::dashboard::dashboard(session, opts, shutdown).await?;
+            wrenchflow_observe::dashboard::dashboard(session, opts, shutdown).await?;
         }
         Command::Record { zenoh, robot, output, flush_ms, duration } => {
             let session = open_session(&zenoh).await?;

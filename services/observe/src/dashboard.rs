@@ -9,6 +9,7 @@
 //! The page is plain HTML + JS drawing on <canvas>, embedded in the binary: no npm, no
 //! build step, no files to install next to the binary.
 
+use std::io::Write as _;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -162,7 +163,8 @@ pub async fn dashboard(session: Session, opts: DashboardOptions, shutdown: Cance
     let listener =
         tokio::net::TcpListener::bind(opts.listen).await.map_err(|e| anyhow::anyhow!("dashboard: listening on {}: {e}", opts.listen))?;
     let local = listener.local_addr()?;
-    outln!("dashboard for robot {robot}: http://{local}/");
+    // stdout may be a closed pipe: the page is served either way.
+    let _ = writeln!(std::io::stdout(), "dashboard for robot {robot}: http://{local}/");
     let swap_timeout = opts.swap_timeout;
     SWAP_TIMEOUT_MS.store(swap_timeout.as_millis() as u64, std::sync::atomic::Ordering::Relaxed);
     let sd = shutdown.clone();
