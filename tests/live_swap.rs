@@ -26,9 +26,9 @@ use prost::Message;
 use wrenchflow::graph::StageSpec;
 use wrenchflow::up::estimator_spec;
 use wrenchflow_bus::RobotArgs;
-use wrenchflow_drive_bridge::BridgeArgs;
 use wrenchflow_core::msg::{ActiveEstimator, SafetyState, Status, StopCause, SwitchKind, Wrench};
 use wrenchflow_core::time::now_ns;
+use wrenchflow_drive_bridge::BridgeArgs;
 use wrenchflow_integration::*;
 
 #[derive(Debug, Clone)]

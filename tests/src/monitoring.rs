@@ -11,8 +11,8 @@ use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use wrenchflow::graph::{Graph, Running};
 use wrenchflow::up::estimator_spec;
-use wrenchflow_drive_bridge::BridgeArgs;
 use wrenchflow_bus::RobotArgs;
+use wrenchflow_drive_bridge::BridgeArgs;
 
 /// The two estimator instances of the monitoring graphs: the same observer at two gains,
 /// so both warm up and the shadow's disagreement is small but not zero.

@@ -13,9 +13,9 @@ pub use args::{init_tracing, ZenohArgs};
 pub use inbox::{Admitted, Inbox};
 pub use serve::{serve, spawn_thread, Node, Service, StageThread};
 pub use status::{StatusHandle, StatusReporter};
-pub use wrenchflow_core::stage::RobotArgs;
 pub use tokio_util::sync::CancellationToken;
 pub use wrenchflow_core;
+pub use wrenchflow_core::stage::RobotArgs;
 pub use zenoh;
 
 use prost::Message;

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use clap::{CommandFactory, FromArgMatches, Parser};
 use wrenchflow_core::keys::Keys;
-use wrenchflow_core::msg::{Header, Headed};
+use wrenchflow_core::msg::{Headed, Header};
 use wrenchflow_core::stage::{RobotArgs, Stage, StageContext, Step};
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
@@ -89,7 +89,8 @@ pub async fn serve<S: Service>(session: Session, stage: S, ctx: &StageContext, s
     let instance = stage.instance().to_string();
     let status = StatusHandle::new(&ctx.name, S::NAME, &instance);
     status.set_detail(stage.detail());
-    let reporter = StatusReporter::spawn(&session, keys.status(S::NAME, &instance), status.clone(), STATUS_PERIOD, shutdown.clone()).await?;
+    let reporter =
+        StatusReporter::spawn(&session, keys.status(S::NAME, &instance), status.clone(), STATUS_PERIOD, shutdown.clone()).await?;
     let node = Node { session, keys, status, stage: S::NAME, instance };
     let result = stage.run(node, shutdown).await;
     reporter.abort();
@@ -142,7 +143,12 @@ pub type StageThread = std::thread::JoinHandle<anyhow::Result<()>>;
 /// worker, and then never run again: a deadlock, seen in `tests/graph_replay.rs`. One
 /// thread per stage keeps the back-pressure what it is between processes — the publisher
 /// waits, the consumer runs.
-pub fn spawn_thread<S: Service>(session: &Session, stage: S, ctx: StageContext, shutdown: &CancellationToken) -> anyhow::Result<StageThread> {
+pub fn spawn_thread<S: Service>(
+    session: &Session,
+    stage: S,
+    ctx: StageContext,
+    shutdown: &CancellationToken,
+) -> anyhow::Result<StageThread> {
     let (session, shutdown) = (session.clone(), shutdown.clone());
     // Multi-thread with one worker, not current-thread: Zenoh refuses the current-thread
     // scheduler for its blocking calls, and the stages' status reporters run beside them.

@@ -78,4 +78,3 @@ pub async fn single_robot(session: &Session, timeout: Duration) -> Result<String
         _ => Err(format!("several robots are running ({}): give --robot", v.join(", "))),
     }
 }
-

@@ -17,7 +17,7 @@ fn port() -> u16 {
 async fn status_answers_a_query_with_the_live_counters() {
     let p = port();
     let ep = format!("tcp/127.0.0.1:{p}");
-    let stage_session = open_session(&ZenohArgs::loopback(&[ep.clone()], &[])).await.unwrap();
+    let stage_session = open_session(&ZenohArgs::loopback(std::slice::from_ref(&ep), &[])).await.unwrap();
     let client = open_session(&ZenohArgs::loopback(&[format!("tcp/127.0.0.1:{}", p + 1)], &[ep])).await.unwrap();
 
     let key = "wf/qr/status/estimator/a".to_string();

@@ -80,11 +80,9 @@ impl LowPass2 {
     }
 
     pub fn reset_to(&mut self, x: &[f64]) {
-        for i in 0..x.len().min(self.x1.len()) {
-            self.x1[i] = x[i];
-            self.x2[i] = x[i];
-            self.y1[i] = x[i];
-            self.y2[i] = x[i];
+        let k = x.len().min(self.x1.len());
+        for state in [&mut self.x1, &mut self.x2, &mut self.y1, &mut self.y2] {
+            state[..k].copy_from_slice(&x[..k]);
         }
         self.primed = true;
     }

@@ -174,83 +174,6 @@ pub fn tau_from_wrench(jacobian: &[f64], wrench: &[f64; 6], tau: &mut [f64]) {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn jac(n: usize, seed: u64) -> Vec<f64> {
-        // Deterministic well-conditioned pseudo-random Jacobian.
-        let mut x = seed;
-        (0..6 * n)
-            .map(|_| {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-            })
-            .collect()
-    }
-
-    #[test]
-    fn recovers_a_wrench_exactly_away_from_singularities() {
-        for n in [6usize, 7] {
-            let j = jac(n, n as u64);
-            let f = [10.0, -5.0, 20.0, 1.0, -0.5, 0.2];
-            let mut tau = vec![0.0; n];
-            tau_from_wrench(&j, &f, &mut tau);
-            let m = wrench_from_tau(&j, &tau, &DampingConfig { epsilon: 1e-6, lambda_max: 0.01 });
-            for i in 0..6 {
-                assert!((m.wrench[i] - f[i]).abs() < 1e-9, "n={n} axis {i}: {} vs {}", m.wrench[i], f[i]);
-            }
-            assert_eq!(m.damping, 0.0);
-        }
-    }
-
-    #[test]
-    fn damping_bounds_the_wrench_at_a_singularity() {
-        let n = 6;
-        let mut j = jac(n, 3);
-        // Make the last row a copy of the fourth: J loses rank.
-        for c in 0..n {
-            j[5 * n + c] = j[3 * n + c];
-        }
-        let tau = vec![1.0; n];
-        let m = wrench_from_tau(&j, &tau, &DampingConfig::default());
-        assert!(m.damping > 0.0);
-        assert!(m.condition_number > 1e6);
-        assert!(m.wrench.iter().all(|v| v.is_finite() && v.abs() < 1e4));
-    }
-
-    #[test]
-    fn map_mapping_is_least_squares_for_small_torque_sigma_and_shrinks_unseen_directions() {
-        let n = 6;
-        let j = jac(n, 6);
-        let f = [10.0, -5.0, 20.0, 1.0, -0.5, 0.2];
-        let mut tau = vec![0.0; n];
-        tau_from_wrench(&j, &f, &mut tau);
-        let cfg = DampingConfig { epsilon: 1e-6, lambda_max: 0.01 };
-        // Σ_τ tiny against Σ_f: the exact solution.
-        let p = WrenchPrior::new(vec![1e-4; n], 50.0, 5.0).unwrap();
-        let m = wrench_from_tau_with(&j, &tau, &cfg, Some(&p));
-        for i in 0..6 {
-            assert!((m.wrench[i] - f[i]).abs() < 1e-4, "axis {i}: {} vs {}", m.wrench[i], f[i]);
-        }
-        // Near-singular J (row 6 ≈ row 4): a 1 N·m torque error the DLS maps to a huge
-        // wrench along the unseen direction; the MAP wrench stays within a few prior σ.
-        let mut js = j.clone();
-        for c in 0..n {
-            js[5 * n + c] = js[3 * n + c] + 1e-6 * (c as f64 + 1.0);
-        }
-        let e = vec![1.0; n];
-        let plain = wrench_from_tau(&js, &e, &cfg);
-        let p = WrenchPrior::new(vec![1.0; n], 30.0, 3.0).unwrap();
-        let map = wrench_from_tau_with(&js, &e, &cfg, Some(&p));
-        let norm = |w: &[f64; 6]| w.iter().map(|v| v * v).sum::<f64>().sqrt();
-        assert!(norm(&plain.wrench) > 1e4, "{:?}", plain.wrench);
-        assert!(norm(&map.wrench) < 3.0 * 30.0, "{:?}", map.wrench);
-        assert!(WrenchPrior::new(vec![0.0], 1.0, 1.0).is_err());
-        assert!(WrenchPrior::new(vec![1.0], f64::NAN, 1.0).is_err());
-    }
-}
-
 /// Builds the Wrench sample of an ExternalTorque: the mapped wrench, or the estimator's
 /// own when it estimates one directly (then τ_ext = Jᵀf is kept as the estimator gave it).
 /// Shared by the wrench-mapper service and the offline pipeline.
@@ -345,4 +268,81 @@ pub fn wrench_prior_from(sigma: Option<Vec<f64>>, spec: Option<&str>, from: &str
 pub fn wrench_prior_for(robot: &crate::model::Robot, spec: Option<&str>) -> Result<Option<WrenchPrior>, String> {
     let sigma: Option<Vec<f64>> = robot.config.joints.iter().map(|j| j.torque_sigma).collect();
     wrench_prior_from(sigma, spec, &format!("robot `{}`", robot.source))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn jac(n: usize, seed: u64) -> Vec<f64> {
+        // Deterministic well-conditioned pseudo-random Jacobian.
+        let mut x = seed;
+        (0..6 * n)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+            })
+            .collect()
+    }
+
+    #[test]
+    fn recovers_a_wrench_exactly_away_from_singularities() {
+        for n in [6usize, 7] {
+            let j = jac(n, n as u64);
+            let f = [10.0, -5.0, 20.0, 1.0, -0.5, 0.2];
+            let mut tau = vec![0.0; n];
+            tau_from_wrench(&j, &f, &mut tau);
+            let m = wrench_from_tau(&j, &tau, &DampingConfig { epsilon: 1e-6, lambda_max: 0.01 });
+            for i in 0..6 {
+                assert!((m.wrench[i] - f[i]).abs() < 1e-9, "n={n} axis {i}: {} vs {}", m.wrench[i], f[i]);
+            }
+            assert_eq!(m.damping, 0.0);
+        }
+    }
+
+    #[test]
+    fn damping_bounds_the_wrench_at_a_singularity() {
+        let n = 6;
+        let mut j = jac(n, 3);
+        // Make the last row a copy of the fourth: J loses rank.
+        for c in 0..n {
+            j[5 * n + c] = j[3 * n + c];
+        }
+        let tau = vec![1.0; n];
+        let m = wrench_from_tau(&j, &tau, &DampingConfig::default());
+        assert!(m.damping > 0.0);
+        assert!(m.condition_number > 1e6);
+        assert!(m.wrench.iter().all(|v| v.is_finite() && v.abs() < 1e4));
+    }
+
+    #[test]
+    fn map_mapping_is_least_squares_for_small_torque_sigma_and_shrinks_unseen_directions() {
+        let n = 6;
+        let j = jac(n, 6);
+        let f = [10.0, -5.0, 20.0, 1.0, -0.5, 0.2];
+        let mut tau = vec![0.0; n];
+        tau_from_wrench(&j, &f, &mut tau);
+        let cfg = DampingConfig { epsilon: 1e-6, lambda_max: 0.01 };
+        // Σ_τ tiny against Σ_f: the exact solution.
+        let p = WrenchPrior::new(vec![1e-4; n], 50.0, 5.0).unwrap();
+        let m = wrench_from_tau_with(&j, &tau, &cfg, Some(&p));
+        for i in 0..6 {
+            assert!((m.wrench[i] - f[i]).abs() < 1e-4, "axis {i}: {} vs {}", m.wrench[i], f[i]);
+        }
+        // Near-singular J (row 6 ≈ row 4): a 1 N·m torque error the DLS maps to a huge
+        // wrench along the unseen direction; the MAP wrench stays within a few prior σ.
+        let mut js = j.clone();
+        for c in 0..n {
+            js[5 * n + c] = js[3 * n + c] + 1e-6 * (c as f64 + 1.0);
+        }
+        let e = vec![1.0; n];
+        let plain = wrench_from_tau(&js, &e, &cfg);
+        let p = WrenchPrior::new(vec![1.0; n], 30.0, 3.0).unwrap();
+        let map = wrench_from_tau_with(&js, &e, &cfg, Some(&p));
+        let norm = |w: &[f64; 6]| w.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!(norm(&plain.wrench) > 1e4, "{:?}", plain.wrench);
+        assert!(norm(&map.wrench) < 3.0 * 30.0, "{:?}", map.wrench);
+        assert!(WrenchPrior::new(vec![0.0], 1.0, 1.0).is_err());
+        assert!(WrenchPrior::new(vec![1.0], f64::NAN, 1.0).is_err());
+    }
 }

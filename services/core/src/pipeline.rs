@@ -9,10 +9,10 @@ use std::path::Path;
 use crate::drive::{DriveSample, DriveSource};
 use crate::dynamics::{DynamicsModel, ModelStage, ModelStageConfig};
 use crate::estimator::Estimator;
-use crate::stage::{DynamicsStage, EstimatorStage, Step};
 use crate::mapping::{self, DampingConfig};
 use crate::msg::{ExternalTorque, Header, Wrench};
 use crate::safety::{CollisionDetector, CollisionRule};
+use crate::stage::{DynamicsStage, EstimatorStage, Step};
 
 /// One output row of `estimate` / `run`.
 #[derive(Debug, Clone, PartialEq)]

@@ -36,7 +36,7 @@ fn file_free_algorithms() -> Vec<String> {
 /// `wrenchflow estimate`'s data path on a Panda recording, the estimator's steps timed.
 fn run_pipeline(robot: &Robot, input: &Path, name: &str) -> Result<EstimatorRun, String> {
     let n = robot.model.nv;
-    let opts = ReplayOptions::for_robot(&robot, "panda");
+    let opts = ReplayOptions::for_robot(robot, "panda");
     let mut source = ReplaySource::open(input, opts).map_err(|e| e.to_string())?;
     let rate = ((1.0 / source.period()) * 1000.0).round() / 1000.0;
     let est = estimator::build(name, n, &EstimatorParams::for_rate(rate))?;
@@ -165,7 +165,7 @@ fn response_time_and_window_variances_of_a_synthetic_step() {
             EstimateRow { t: tk, seq: k as u64 + 1, tau_ext: vec![], wrench: [fx, 0.0, 0.0, 0.0, 0.0, 0.0], collision: false }
         })
         .collect();
-    let c = compare::compare(&[rec.clone()], &["lag".to_string()], &CompareOptions::default(), |_, _| {
+    let c = compare::compare(std::slice::from_ref(&rec), &["lag".to_string()], &CompareOptions::default(), |_, _| {
         Ok(EstimatorRun { rows: rows.clone(), rejected: vec![], step_ns: vec![] })
     })
     .unwrap();

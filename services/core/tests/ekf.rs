@@ -100,7 +100,7 @@ fn constant_wrench_is_recovered_and_its_step_followed() {
     assert!(warm.t < 0.5, "warmed up only at {:.3} s", warm.t);
     assert!(rows.iter().all(|r| r.std_ok), "tau_ext_std missing or not positive");
     // The step: |F| reaches 90 % of 22.9 N within 50 ms of the end of the ramp.
-    let f_ss = (want[0] * want[0] + want[1] * want[1] + want[2] * want[2]) as f64;
+    let f_ss = want[0] * want[0] + want[1] * want[1] + want[2] * want[2];
     let norm = |r: &Row| (r.est[0].powi(2) + r.est[1].powi(2) + r.est[2].powi(2)).sqrt();
     let t90 = rows.iter().find(|r| r.t >= 2.0 && norm(r) >= 0.9 * f_ss.sqrt()).map(|r| r.t).expect("never reached 90 %");
     assert!(t90 - 2.05 < 0.05, "90 % at {:.3} s (ramp ends 2.05 s)", t90);

@@ -244,10 +244,10 @@ fn bad_inputs_are_errors_naming_the_file_and_line() {
     let row = |t: f64| format!("{t},0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n");
     let path = dir.join("back.csv");
     std::fs::write(&path, format!("{header}{}{}{}", row(0.0), row(0.008), row(0.004))).unwrap();
-    let err = identify::identify(&robot, &[path.clone()], &opts).unwrap_err();
+    let err = identify::identify(&robot, std::slice::from_ref(&path), &opts).unwrap_err();
     assert!(err.contains("back.csv:4"), "{err}");
     std::fs::write(&path, format!("{header}{}0.008,x,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n", row(0.0))).unwrap();
-    let err = identify::identify(&robot, &[path.clone()], &opts).unwrap_err();
+    let err = identify::identify(&robot, std::slice::from_ref(&path), &opts).unwrap_err();
     assert!(err.contains("back.csv:3") && err.contains("q_1"), "{err}");
     // A standing arm: nothing to fit, an error and no panic.
     let still: String = (0..500).map(|k| row(k as f64 * 0.008)).collect();

@@ -422,7 +422,9 @@ fn urdf_frames_and_limits() {
     assert_eq!(m.frames[m.tool_frame].name, "tool0");
     assert_eq!(m.frames[m.frame_id("world").unwrap()].parent_joint, None);
     assert_eq!(m.frames[m.tool_frame].parent_joint, Some(5));
-    assert_eq!(m.lower_limits[2], -3.14159265359);
+    #[allow(clippy::approx_constant)] // the URDF's own digits
+    let lower = -3.14159265359;
+    assert_eq!(m.lower_limits[2], lower);
     assert_eq!(m.effort_limits[5], 28.0);
     assert_eq!(m.frame_id("nope"), None);
     // Panda: hand mass merged into link 7's body.
@@ -675,7 +677,7 @@ fn model_csv_round_trip() {
                 s.j.iter().flatten().copied()
             ) < 1e-9
         );
-        assert!(rel_err(["x", "y", "z"].map(|c| v(c)), s.tool_pos.iter().copied()) < 1e-9);
+        assert!(rel_err(["x", "y", "z"].map(&v), s.tool_pos.iter().copied()) < 1e-9);
         assert!(
             rel_err(
                 (1..=3).flat_map(|r| (1..=3).map(move |c| (r, c))).map(|(r, c)| v(&format!("r_{r}{c}"))),

@@ -127,7 +127,8 @@ fn broken_model_files_name_the_file_and_the_field() {
     let dir = std::env::temp_dir().join(format!("wf_svr_bad_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let good = serde_json::to_value(small_model()).unwrap();
-    let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+    type Corrupt = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Corrupt, &str)> = vec![
         (
             "no_gamma",
             Box::new(|v: &mut serde_json::Value| {
@@ -181,7 +182,7 @@ fn synthetic_csv(seed: u64, seconds: f64, with_target: bool) -> (Vec<u8>, Vec<Ve
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let n = 7;
     let k = [600.0, 600.0, 600.0, 600.0, 400.0, 400.0, 100.0];
-    let phase: Vec<f64> = (0..n).map(|_| rng.gen_range(0.0..6.28)).collect();
+    let phase: Vec<f64> = (0..n).map(|_| rng.gen_range(0.0..std::f64::consts::TAU)).collect();
     let load_f: Vec<f64> = (0..n).map(|_| rng.gen_range(0.3..0.9)).collect();
     let mut s = String::from("t");
     let mut families = vec!["q", "qd", "tau"];
@@ -246,7 +247,7 @@ fn trained_estimator_predicts_a_synthetic_recording() {
     assert_eq!(rec.rows(), 6000);
     let o = TrainOptions { samples: 200, validation_samples: 300, particles: 4, iterations: 2, ..TrainOptions::default() };
     let mut calls = 0;
-    let (model, report) = svr_train::train(&[rec.clone()], &[], &o, &mut |_, _| calls += 1).unwrap();
+    let (model, report) = svr_train::train(std::slice::from_ref(&rec), &[], &o, &mut |_, _| calls += 1).unwrap();
     assert_eq!(calls, 7 * 4 * 3);
     assert_eq!(report.joints.len(), 7);
     for j in &report.joints {

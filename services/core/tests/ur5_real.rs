@@ -65,7 +65,7 @@ fn score_with(fraction: f64, prior: Option<(f64, f64)>) -> (f64, f64, f64) {
     write_estimate_csv(&out, &rows, n).unwrap();
     let report = eval::evaluate(Path::new(INPUT), &out, &EvalOptions::default()).unwrap();
     let _ = std::fs::remove_file(&out);
-    let f = |source: &str| report.table(source, Segment::All).and_then(|t| t.get("|F|")).unwrap().clone();
+    let f = |source: &str| *report.table(source, Segment::All).and_then(|t| t.get("|F|")).unwrap();
     let (e, v) = (f("estimate"), f("vendor"));
     (e.rmse, v.rmse, e.slope.unwrap_or(f64::NAN))
 }

@@ -173,7 +173,8 @@ pub struct ForceController {
 
 impl ForceController {
     pub fn new(config: ForceControllerConfig, robot: &Robot) -> Result<Self, StageError> {
-        let mut controller = HybridController::new(robot, config.controller.clone()).map_err(|e| StageError::invalid(format!("force controller: {e}")))?;
+        let mut controller =
+            HybridController::new(robot, config.controller.clone()).map_err(|e| StageError::invalid(format!("force controller: {e}")))?;
         // Nothing moves until the monitor says RUNNING.
         controller.require_safety_state(config.safety_timeout.map(|t| t.as_secs_f64()));
         Ok(ForceController { config, controller })
@@ -182,7 +183,8 @@ impl ForceController {
 
 impl Stage for ForceController {
     const NAME: &'static str = stage::FORCE_CONTROLLER;
-    const ABOUT: &'static str = "Wrench + SafetyState → JointCommand: hybrid position/force control (PI force law, back-and-forth path, DLS IK)";
+    const ABOUT: &'static str =
+        "Wrench + SafetyState → JointCommand: hybrid position/force control (PI force law, back-and-forth path, DLS IK)";
     type Args = ForceControllerArgs;
 
     fn build(args: &ForceControllerArgs, ctx: &StageContext) -> Result<Self, StageError> {

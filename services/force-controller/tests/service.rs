@@ -99,11 +99,8 @@ impl Bench {
     async fn commands(&self, wait: Duration) -> Vec<JointCommand> {
         let mut out = Vec::new();
         let deadline = tokio::time::Instant::now() + wait;
-        loop {
-            match tokio::time::timeout_at(deadline, self.cmd_sub.recv_async()).await {
-                Ok(Ok(s)) => out.push(JointCommand::decode(&*s.payload().to_bytes()).unwrap()),
-                _ => break,
-            }
+        while let Ok(Ok(s)) = tokio::time::timeout_at(deadline, self.cmd_sub.recv_async()).await {
+            out.push(JointCommand::decode(&*s.payload().to_bytes()).unwrap());
         }
         out
     }

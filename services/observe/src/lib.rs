@@ -3,6 +3,6 @@
 //! JSON monitor, and the web dashboard (`dashboard` feature). None of it is on the
 //! control path: a view only subscribes, and swaps through the mapper's query.
 
-pub mod monitor;
 #[cfg(feature = "dashboard")]
 pub mod dashboard;
+pub mod monitor;

@@ -210,7 +210,6 @@ pub async fn reset(session: &Session, robot: &str, reason: &str) -> anyhow::Resu
     }
 }
 
-
 /// What the loop publishes, and how it logs.
 struct Outputs {
     robot: String,
@@ -411,7 +410,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
                 let h = out.own_header(&mon);
                 out.state(&mon, h).await?;
                 ticks += 1;
-                if ticks % ticks_per_detail == 0 {
+                if ticks.is_multiple_of(ticks_per_detail) {
                     out.detail(&mon);
                 }
             }

@@ -257,7 +257,6 @@ fn detail(sel: &Selector, log: &SwitchLog, now_s: f64) -> String {
     )
 }
 
-
 /// The wrench-mapper stage. It hosts the selector: the fail-over logic lives where all
 /// estimators' outputs meet.
 pub struct WrenchMapper {

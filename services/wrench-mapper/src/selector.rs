@@ -396,7 +396,7 @@ impl Selector {
     fn pool(&self) -> Vec<String> {
         let mut v: Vec<String> = Vec::with_capacity(self.cfg.standby.len() + 1);
         for id in self.cfg.standby.iter().chain(std::iter::once(&self.cfg.active)) {
-            if !v.contains(id) && !self.active().is_some_and(|a| a == id) {
+            if !v.contains(id) && self.active().is_none_or(|a| a != id) {
                 v.push(id.clone());
             }
         }

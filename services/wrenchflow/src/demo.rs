@@ -54,6 +54,9 @@ pub struct DemoOptions {
     pub setpoint_n: f64,
 }
 
+/// A subscriber with a FIFO, drained between the phases.
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
 #[derive(Default)]
 struct Collected {
     wrench: Vec<(u64, f64, [f64; 6])>,
@@ -62,12 +65,7 @@ struct Collected {
     states: Vec<SafetyState>,
 }
 
-fn drain(
-    c: &mut Collected,
-    w: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    t: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    s: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-) {
+fn drain(c: &mut Collected, w: &Sub, t: &Sub, s: &Sub) {
     while let Ok(Some(x)) = w.try_recv() {
         if let Ok(m) = Wrench::decode(&*x.payload().to_bytes()) {
             if let (Some(h), true) = (m.header.as_ref(), m.wrench.len() == 6) {
@@ -105,11 +103,7 @@ fn percentile(v: &[f64], q: f64) -> f64 {
 /// Waits, collecting, for `d` or until `until` holds.
 async fn pump(
     c: &mut Collected,
-    subs: (
-        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    ),
+    subs: (&Sub, &Sub, &Sub),
     graph: &mut Running,
     d: Duration,
     until: impl Fn(&Collected) -> bool,

@@ -2,7 +2,7 @@
 //! dynamics and estimator stages' own `Step`s, built from the same flag structs their
 //! binaries parse, so `estimate` and `run` give the same numbers.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use wrenchflow_core::drive::replay::{ReplayOptions, ReplaySource};
 use wrenchflow_core::mapping::{wrench_prior_for, DampingConfig, WrenchPrior};
@@ -88,7 +88,7 @@ pub fn estimate_with(
     Ok(EstimateOutcome { rows, rejected, n: robot.model.nv })
 }
 
-pub fn write(path: &PathBuf, outcome: &EstimateOutcome) -> anyhow::Result<()> {
+pub fn write(path: &Path, outcome: &EstimateOutcome) -> anyhow::Result<()> {
     write_estimate_csv(path, &outcome.rows, outcome.n).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 

@@ -110,7 +110,12 @@ impl StageSpec {
 
     /// Builds the stage from the same `Args` and runs it on its own thread.
     pub fn spawn_thread(&self, session: &zenoh::Session, ctx: &StageContext, shutdown: &CancellationToken) -> anyhow::Result<StageThread> {
-        fn go<S: Service>(a: &S::Args, session: &zenoh::Session, ctx: &StageContext, sd: &CancellationToken) -> anyhow::Result<StageThread> {
+        fn go<S: Service>(
+            a: &S::Args,
+            session: &zenoh::Session,
+            ctx: &StageContext,
+            sd: &CancellationToken,
+        ) -> anyhow::Result<StageThread> {
             let stage = S::build(a, ctx).map_err(|e| anyhow::anyhow!("{}: {e}", S::NAME))?;
             spawn_thread(session, stage, ctx.clone(), sd)
         }
@@ -297,9 +302,15 @@ pub fn bin_dir() -> PathBuf {
 pub enum Health {
     Up,
     /// The drive bridge ended by itself (a finite source): whether it succeeded.
-    SourceFinished { ok: bool, detail: String },
+    SourceFinished {
+        ok: bool,
+        detail: String,
+    },
     /// A stage other than the source ended.
-    Crashed { stage: String, detail: String },
+    Crashed {
+        stage: String,
+        detail: String,
+    },
 }
 
 enum Instances {

@@ -91,7 +91,7 @@ pub fn choose(
             }
             let row = TimingRow { timing, lag_s: lag, f_rms: (ss / count.max(1) as f64).sqrt(), false_stops };
             progress(&row);
-            if best.as_ref().map_or(true, |(b, _)| row.f_rms < rows[*b].f_rms) {
+            if best.as_ref().is_none_or(|(b, _)| row.f_rms < rows[*b].f_rms) {
                 best = Some((rows.len(), report));
             }
             rows.push(row);
@@ -120,7 +120,9 @@ mod tests {
         let n = robot.model.nv;
         let mut sim = Simulator::from_scenario(sc).unwrap();
         let mut s = DriveSample::with_joints(n);
-        let mut rows: Vec<(f64, Vec<f64>, Vec<f64>, Vec<f64>)> = Vec::new();
+        // (t, q, q̇, τ) per sample.
+        type Row = (f64, Vec<f64>, Vec<f64>, Vec<f64>);
+        let mut rows: Vec<Row> = Vec::new();
         while sim.next_sample(&mut s).unwrap() {
             rows.push((s.t, s.q.clone(), s.qd.clone(), s.tau.clone()));
         }
@@ -152,7 +154,7 @@ mod tests {
         let lags: Vec<f64> = default_lags(period).into_iter().step_by(2).collect(); // 0, 2 … 12 ms
         let opts = IdentifyOptions { fit_payload: false, ..Default::default() };
         let mut seen = 0;
-        let choice = choose(&robot, "sim", &[path.clone()], &opts, &lags, |_| seen += 1).unwrap();
+        let choice = choose(&robot, "sim", std::slice::from_ref(&path), &opts, &lags, |_| seen += 1).unwrap();
         assert_eq!(seen, 2 * lags.len());
         let best = &choice.rows[choice.best];
         let shift = best.lag_s + if best.timing == VelocityTiming::AtSample { period / 2.0 } else { 0.0 };
@@ -171,7 +173,7 @@ mod tests {
     #[test]
     fn estimator_sigma_is_the_rms_of_tau_ext_where_the_joint_moves() {
         let (robot, path) = recording(5, 0);
-        let sigma = crate::identify::estimator_sigma(&robot, "sim", &[path.clone()], 0.05).unwrap();
+        let sigma = crate::identify::estimator_sigma(&robot, "sim", std::slice::from_ref(&path), 0.05).unwrap();
         let out = estimate_with(&robot, "sim", &PipelineArgs::default(), &path, |e, _| e).unwrap();
         let mut src = crate::estimate::open_replay(&robot, "sim", &path).unwrap();
         let mut s = DriveSample::with_joints(robot.model.nv);
@@ -192,7 +194,7 @@ mod tests {
             assert!((got - want).abs() <= 1e-12 * want, "joint {}: {got} vs {want}", j + 1);
             assert!(got > 0.0 && got < 5.0, "joint {}: {got} N·m", j + 1);
         }
-        assert!(crate::identify::estimator_sigma(&robot, "sim", &[path.clone()], 1e9).unwrap().iter().all(|s| s.is_none()));
+        assert!(crate::identify::estimator_sigma(&robot, "sim", std::slice::from_ref(&path), 1e9).unwrap().iter().all(|s| s.is_none()));
         std::fs::remove_file(&path).ok();
     }
 

@@ -16,7 +16,7 @@ pub enum Train {
     /// Per-joint ε-SVR (RBF kernel) on (position error, previous position error,
     /// velocity) → τ_ext, (C, γ) tuned by particle swarm; from recordings with
     /// q_target_* and a tau_ext_* truth.
-    Svr(SvrTrainArgs),
+    Svr(Box<SvrTrainArgs>),
     /// Gradient-boosted trees per joint on (q, q̇) → τ, or on the rigid body's residual
     /// (paper 003): the dynamics model `--dynamics gbt | rnea+gbt --gbt-model MODEL`.
     Gbt(Box<crate::train_gbt::TrainGbtArgs>),
@@ -140,7 +140,7 @@ pub fn print_report(report: &TrainReport) {
         "rows: train {} (SVR fitted on {}, PSO validated on {}), test {}",
         report.train_rows, report.fit_rows, report.validation_rows, report.test_rows
     );
-    println!("{:<6} {:>9} {:>8} {:>8} {:>6} {:>10} {}", "joint", "C", "gamma", "epsilon", "SVs", "val RMSE", "");
+    println!("{:<6} {:>9} {:>8} {:>8} {:>6} {:>10} ", "joint", "C", "gamma", "epsilon", "SVs", "val RMSE");
     for j in &report.joints {
         let note = if j.constant {
             "no load in training: constant"

@@ -68,7 +68,8 @@ pub fn estimator_spec(s: &str) -> anyhow::Result<EstimatorStageArgs> {
 impl UpArgs {
     /// The graph the flags describe.
     pub fn graph(&self) -> anyhow::Result<Graph> {
-        let robot_args = if self.robot.names_model() { self.robot.clone() } else { RobotArgs { robot: Some("ur5".into()), ..self.robot.clone() } };
+        let robot_args =
+            if self.robot.names_model() { self.robot.clone() } else { RobotArgs { robot: Some("ur5".into()), ..self.robot.clone() } };
         let robot = robot_args.load()?;
         let wire = robot_args.wire_name(&robot);
         // The simulator publishes at its scenario's period, whatever the stages are told:

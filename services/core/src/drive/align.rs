@@ -35,7 +35,7 @@ pub fn delay(t: &[f64], x: &[f64], n: usize, lag: f64) -> Vec<f64> {
     let mut m = 0usize;
     for (k, &tk) in t.iter().enumerate() {
         let target = tk - lag;
-        while m + 1 <= k && t[m + 1] <= target {
+        while m < k && t[m + 1] <= target {
             m += 1;
         }
         let row = |r: usize| &x[r * n..(r + 1) * n];

@@ -4,8 +4,8 @@
 use crate::msg::TorqueSource;
 
 pub mod align;
-pub mod hold;
 pub mod csv_table;
+pub mod hold;
 pub mod replay;
 pub use hold::{HoldDecision, HoldLogic, StopChange};
 pub use replay::{ReplayOptions, ReplaySource};

@@ -760,6 +760,7 @@ mod tests {
     /// The integrated measurement is quieter, not slower: at the same bandwidth its σ²_f
     /// factor gives the paper form's response time to a wrench step, on both arms.
     #[test]
+    #[allow(clippy::approx_constant)] // the UR5's home pose is written as ±1.5708
     fn the_integrated_filter_responds_as_fast_as_the_paper_form() {
         for (robot, q) in
             [("ur5", vec![0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]), ("panda", vec![0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])]

@@ -35,6 +35,10 @@ pub use metrics::Metrics;
 
 use self::csv::Table;
 
+/// What [`EvalReport::plot_series`] gives: time, the reference's label, the event bands,
+/// and per panel (y label, reference, estimate, vendor).
+pub type PlotSeries<'a> = (&'a [f64], &'a str, &'a [(f64, f64)], Vec<(&'a str, &'a [f64], &'a [f64], Option<&'a [f64]>)>);
+
 /// Everything that can go wrong; each names the file, and where it can the line and
 /// column.
 #[derive(Debug, thiserror::Error)]
@@ -286,7 +290,7 @@ impl EvalReport {
     /// The matched series `wrench_svg` draws: time, the reference's label, the event
     /// bands and per panel (y label, reference, estimate, vendor) — for plots that
     /// overlay several estimates (`compare`).
-    pub fn plot_series(&self) -> (&[f64], &str, &[(f64, f64)], Vec<(&str, &[f64], &[f64], Option<&[f64]>)>) {
+    pub fn plot_series(&self) -> PlotSeries<'_> {
         let p = &self.plot;
         let panels = p.panels.iter().map(|(l, tr, e, v)| (l.as_str(), tr.as_slice(), e.as_slice(), v.as_deref())).collect();
         (&p.t, &p.truth_label, &p.bands, panels)

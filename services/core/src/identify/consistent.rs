@@ -80,7 +80,7 @@ fn body_from_z(z: &[f64]) -> Inertia {
 fn z_from_body(y: &Inertia, floor: f64) -> [f64; 10] {
     let eig = pseudo_inertia(y).symmetric_eigen();
     let d = eig.eigenvalues.map(|v| v.max(floor));
-    let j = &eig.eigenvectors * Matrix4::from_diagonal(&d) * eig.eigenvectors.transpose();
+    let j = eig.eigenvectors * Matrix4::from_diagonal(&d) * eig.eigenvectors.transpose();
     let j = (j + j.transpose()) * 0.5;
     let l = j.cholesky().map(|c| c.l()).unwrap_or_else(|| Matrix4::identity() * floor.sqrt());
     let mut z = [0.0; 10];
@@ -168,7 +168,7 @@ pub fn constrained_fit(
     let mut best: Option<(DVector<f64>, f64)> = None;
     for u in starts {
         let (u, f) = levenberg_marquardt(h, r, u, vars, &to_x, &body_at, &obj);
-        if best.as_ref().map_or(true, |(_, bf)| f < *bf) {
+        if best.as_ref().is_none_or(|(_, bf)| f < *bf) {
             best = Some((u, f));
         }
     }

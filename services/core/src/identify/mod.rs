@@ -126,7 +126,8 @@ impl IdentifyOptions {
         if !(self.breakaway_distance.is_finite() && self.breakaway_distance >= 0.0) {
             return Err(format!("breakaway_distance = {}: must be finite and >= 0", self.breakaway_distance));
         }
-        if !(self.min_speed.is_finite() && self.min_speed >= 0.0) || !(self.trim_s.is_finite() && self.trim_s >= 0.0) {
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        if !non_negative(self.min_speed) || !non_negative(self.trim_s) {
             return Err("min_speed and trim_s must be finite and >= 0".into());
         }
         if let Some(j) = self.fixed_gains.iter().find(|&&j| j >= n) {

@@ -14,6 +14,7 @@
 //!   recordings are heavily oversampled for a 3-input regression; this also bounds the
 //!   support vectors, hence the cost per step) and scored on up to `validation_samples`
 //!   rows of the validation blocks.
+//!
 //! Everything random is drawn from one seeded ChaCha stream: the same call gives the
 //! same model.
 

@@ -467,7 +467,7 @@ impl SafetyMonitor {
             }
             _ => return None,
         }
-        let Some(r) = self.config.required_stages.iter().position(|s| s == stage) else { return None };
+        let r = self.config.required_stages.iter().position(|s| s == stage)?;
         if alive {
             self.seen[r] = true;
             return None;

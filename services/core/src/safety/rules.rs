@@ -244,10 +244,10 @@ impl JointTorqueDetector {
             let ratio = if tj.is_finite() { tj.abs() / limit } else { f64::INFINITY };
             if let Some(e) = elapsed {
                 let x = JointExcess { joint: j, tau: tj, limit, elapsed: e };
-                if over_worst.map_or(true, |(r, _)| ratio > r) {
+                if over_worst.is_none_or(|(r, _)| ratio > r) {
                     over_worst = Some((ratio, x));
                 }
-                if e + TIME_EPS >= self.rule.persistence_s && worst.map_or(true, |(r, _)| ratio > r) {
+                if e + TIME_EPS >= self.rule.persistence_s && worst.is_none_or(|(r, _)| ratio > r) {
                     worst = Some((ratio, x));
                 }
             }
