@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use prost::Message;
 use wrenchflow_core::msg::JointState;
-use wrenchflow_core::recording::read_messages;
 use wrenchflow_integration::*;
+use wrenchflow_offline::recording::read_messages;
 
 /// (joint-state seqs, truth count, truncated, source stamp of the last joint state)
 fn joint_state_seqs(path: &std::path::Path) -> (Vec<u64>, usize, bool, u64) {

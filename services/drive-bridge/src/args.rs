@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use wrenchflow_core::drive::replay::{ReplayOptions, ReplaySource};
 use wrenchflow_core::drive::DriveSource;
 use wrenchflow_core::model::Robot;
-use wrenchflow_core::sim::{Scenario, Simulator};
+use wrenchflow_offline::drive::replay::{ReplayOptions, ReplaySource};
+use wrenchflow_offline::sim::{Scenario, Simulator};
 
 use crate::{DriveBridgeConfig, Pacing};
 

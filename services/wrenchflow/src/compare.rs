@@ -1,13 +1,13 @@
 //! `wrenchflow compare`: every estimator of the registry on the same recordings, one
 //! table. Each pair runs exactly `wrenchflow estimate`'s data path (same flags, same
 //! defaults per rate) with the estimator's steps timed, and is scored by eval's code
-//! (`wrenchflow_core::eval::compare`).
+//! (`wrenchflow_offline::eval::compare`).
 
 use std::path::{Path, PathBuf};
 
 use wrenchflow_bus::RobotArgs;
-use wrenchflow_core::eval::compare::{self, CompareOptions, Comparison, EstimatorRun, TimedEstimator};
-use wrenchflow_core::pipeline::write_estimate_csv;
+use wrenchflow_offline::eval::compare::{self, CompareOptions, Comparison, EstimatorRun, TimedEstimator};
+use wrenchflow_offline::pipeline::write_estimate_csv;
 
 use crate::estimate::{estimate_with, PipelineArgs};
 

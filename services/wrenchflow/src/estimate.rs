@@ -4,12 +4,12 @@
 
 use std::path::Path;
 
-use wrenchflow_core::drive::replay::{ReplayOptions, ReplaySource};
 use wrenchflow_core::mapping::{wrench_prior_for, DampingConfig, WrenchPrior};
 use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
 use wrenchflow_core::safety::CollisionRule;
 use wrenchflow_core::stage::{DynamicsArgs, DynamicsStage, EstimatorArgs, EstimatorStage, EstimatorStageArgs, RateArgs};
+use wrenchflow_offline::drive::replay::{ReplayOptions, ReplaySource};
+use wrenchflow_offline::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
 
 /// The data path's flags of `estimate` and `run`: the estimator's and the dynamics
 /// stage's own flag structs, the rate and the wrench mapper's prior.

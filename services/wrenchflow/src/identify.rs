@@ -1,12 +1,12 @@
-//! `wrenchflow identify`: the command around `wrenchflow_core::identify` (and, with
+//! `wrenchflow identify`: the command around `wrenchflow_offline::identify` (and, with
 //! `--choose-timing`, [`crate::timing`]).
 
 use std::path::PathBuf;
 
 use wrenchflow_bus::RobotArgs;
 use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::identify::{self, BodyPrior, IdentifyOptions};
 use wrenchflow_core::model::{friction, Robot, VelocityTiming};
+use wrenchflow_offline::identify::{self, BodyPrior, IdentifyOptions};
 
 use crate::estimate::{estimate_with, open_replay, PipelineArgs};
 use crate::timing;

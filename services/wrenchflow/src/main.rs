@@ -253,7 +253,7 @@ async fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Model { robot, input, output } => {
             let robot = robot.load()?;
-            let n = wrenchflow_core::model_csv::run_model_csv(&robot, &input, &output).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let n = wrenchflow_offline::model_csv::run_model_csv(&robot, &input, &output).map_err(|e| anyhow::anyhow!("{e}"))?;
             eprintln!("wrote {n} rows to {}", output.display());
         }
         Command::Estimate { robot: robot_args, pipeline, input, output } => {
@@ -266,8 +266,8 @@ async fn main() -> anyhow::Result<()> {
             }
         }
         Command::Eval { input, estimate, output, from, to, no_contact } => {
-            let opts = wrenchflow_core::eval::EvalOptions { from, to, no_contact, ..Default::default() };
-            let report = wrenchflow_core::eval::evaluate(&input, &estimate, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let opts = wrenchflow_offline::eval::EvalOptions { from, to, no_contact, ..Default::default() };
+            let report = wrenchflow_offline::eval::evaluate(&input, &estimate, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
             outln!("{report}");
             let dir = output.unwrap_or_else(|| {
                 let stem = estimate.file_stem().and_then(|s| s.to_str()).unwrap_or("estimate");

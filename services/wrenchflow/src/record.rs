@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use wrenchflow_bus::{subscribe, CancellationToken};
 use wrenchflow_core::keys::{schema_for_key, Keys};
-use wrenchflow_core::recording::{Recorder, RecorderOptions};
 use wrenchflow_core::time::now_ns;
+use wrenchflow_offline::recording::{Recorder, RecorderOptions};
 use zenoh::Session;
 
 pub struct RecordConfig {

@@ -9,10 +9,10 @@ use prost::Message;
 use wrenchflow_bus::RobotArgs;
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::msg::Wrench;
-use wrenchflow_core::pipeline::EstimateRow;
 use wrenchflow_core::safety::{CollisionDetector, CollisionRule};
 use wrenchflow_drive_bridge::BridgeArgs;
 use wrenchflow_force_controller::ForceControllerArgs;
+use wrenchflow_offline::pipeline::EstimateRow;
 
 use crate::estimate::{open_replay, EstimateOutcome, PipelineArgs};
 use crate::graph::{Graph, Health, Running};

@@ -3,7 +3,7 @@
 //!
 //! Neither shows in the offline fit, which low-passes everything at a few hertz; both show
 //! in the causal estimator, which integrates the torque against the momentum change (see
-//! `wrenchflow_core::drive::align`). So each candidate is judged by what it is for: the
+//! `wrenchflow_offline::drive::align`). So each candidate is judged by what it is for: the
 //! parameters are identified with it, the default estimator (`momentum`, the stiction
 //! dead-zone, the wrench mapping an identified robot gets) runs on the same recordings, and
 //! the candidate whose wrench is smallest wins — the recordings have no contact, so every
@@ -25,8 +25,8 @@
 
 use std::path::PathBuf;
 
-use wrenchflow_core::identify::{self, IdentifyOptions, IdentifyReport, Recording};
 use wrenchflow_core::model::{Robot, VelocityTiming};
+use wrenchflow_offline::identify::{self, IdentifyOptions, IdentifyReport, Recording};
 
 use crate::estimate::{estimate_with, PipelineArgs};
 
@@ -105,7 +105,7 @@ pub fn choose(
 mod tests {
     use super::*;
     use wrenchflow_core::drive::{DriveSample, DriveSource};
-    use wrenchflow_core::sim::{Scenario, Simulator};
+    use wrenchflow_offline::sim::{Scenario, Simulator};
 
     /// A simulated free-motion recording as CSV (t, q, qd, tau) whose torque column is the
     /// torque of `late` rows earlier: a drive whose torque lags by `late` periods.

@@ -1,11 +1,11 @@
 //! `wrenchflow train`: fits learned models off the hot path. `train svr` is papers/000's
-//! SVR-PSO estimator (`wrenchflow_core::learn::svr_train`).
+//! SVR-PSO estimator (`wrenchflow_offline::learn::svr_train`).
 
 use std::path::PathBuf;
 
 use wrenchflow_bus::RobotArgs;
-use wrenchflow_core::learn::metrics::{format_row, header};
-use wrenchflow_core::learn::svr_train::{self, Recording, TrainOptions, TrainReport};
+use wrenchflow_offline::learn::metrics::{format_row, header};
+use wrenchflow_offline::learn::svr_train::{self, Recording, TrainOptions, TrainReport};
 
 use wrenchflow_core::stage::{DynamicsArgs, FilterArgs, RateArgs};
 
@@ -161,7 +161,7 @@ pub fn print_report(report: &TrainReport) {
         let weighted = report.variance_weighted_r().map_or("-".into(), |w| format!("{w:.4}"));
         println!(
             "test R over the joints that carry load (τ_ext σ ≥ {} of the largest: {}): {r:.4}; every joint weighted by its τ_ext variance: {weighted}",
-            wrenchflow_core::learn::svr_train::LOAD_SHARE,
+            wrenchflow_offline::learn::svr_train::LOAD_SHARE,
             list.join(", ")
         );
     }

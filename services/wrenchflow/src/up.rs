@@ -84,7 +84,7 @@ impl UpArgs {
             }
             (s, None) => {
                 let s = s.clone().unwrap_or_else(|| "free_motion".into());
-                let sc = wrenchflow_core::sim::Scenario::load(&s).map_err(|e| anyhow::anyhow!("--sim {s}: {e}"))?;
+                let sc = wrenchflow_offline::sim::Scenario::load(&s).map_err(|e| anyhow::anyhow!("--sim {s}: {e}"))?;
                 let r = 1.0 / sc.period_s;
                 if let Some(given) = self.rate {
                     if (given - r).abs() > 1e-6 * r {

@@ -3,12 +3,8 @@
 
 use crate::msg::TorqueSource;
 
-pub mod align;
-pub mod csv_table;
 pub mod hold;
-pub mod replay;
 pub use hold::{HoldDecision, HoldLogic, StopChange};
-pub use replay::{ReplayOptions, ReplaySource};
 
 /// Ground truth a source may know (simulation, labelled recordings).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -107,5 +103,15 @@ impl DriveSample {
             has_wrench: truth.wrench.is_some(),
             has_tau_ext: truth.tau_ext.is_some(),
         })
+    }
+}
+
+/// A drive's torque may be sampled later than its positions: `torque_lag_s` (the robot
+/// TOML, `--params`) must be finite, >= 0 and < 0.1 s (`wrenchflow_offline::drive::align`).
+pub fn check_lag(lag: f64) -> Result<(), String> {
+    if lag.is_finite() && (0.0..0.1).contains(&lag) {
+        Ok(())
+    } else {
+        Err(format!("torque_lag_s = {lag}: must be finite, >= 0 and < 0.1 s"))
     }
 }

@@ -3,8 +3,5 @@
 //! gradient-boosted trees of papers/003 (`gbt`, `xgboost` import).
 
 pub mod gbt;
-pub mod metrics;
-pub mod pso;
 pub mod svr;
-pub mod svr_train;
 pub mod xgboost;

@@ -252,7 +252,7 @@ impl Robot {
         let base = Model::from_urdf_str(&self.urdf_xml, &self.config.tool_frame).map_err(model_err)?;
         let n = base.nv;
         let cfg = &mut self.config;
-        crate::drive::align::check_lag(cfg.torque_lag_s).map_err(|m| field_err("torque_lag_s".into(), m))?;
+        crate::drive::check_lag(cfg.torque_lag_s).map_err(|m| field_err("torque_lag_s".into(), m))?;
         if cfg.joints.is_empty() {
             cfg.joints = vec![JointParams::default(); n];
         }

@@ -23,6 +23,7 @@ pub mod forward_dynamics;
 pub mod friction;
 pub mod jacobian;
 pub mod kinematics;
+pub mod params;
 pub mod rnea;
 pub mod spatial;
 pub mod urdf;

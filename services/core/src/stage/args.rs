@@ -62,8 +62,8 @@ impl RobotArgs {
         };
         // Last: the params' inertial parameters replace the rebuilt model's.
         if let Some(path) = &self.params {
-            let params = crate::identify::Params::load(path).map_err(|x| e(x.to_string()))?;
-            crate::identify::apply(&mut robot, &params).map_err(|x| e(format!("--params {}: {x}", path.display())))?;
+            let params = crate::model::params::Params::load(path).map_err(|x| e(x.to_string()))?;
+            crate::model::params::apply(&mut robot, &params).map_err(|x| e(format!("--params {}: {x}", path.display())))?;
         }
         Ok(robot)
     }

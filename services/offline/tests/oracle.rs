@@ -12,8 +12,8 @@ use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
-use wrenchflow_core::model::*;
-use wrenchflow_core::model_csv::{header_line, run_model_csv, CsvError};
+use wrenchflow_offline::model::*;
+use wrenchflow_offline::model_csv::{header_line, run_model_csv, CsvError};
 
 // ---------------------------------------------------------------- allocation counter
 // Counts allocations made by the current thread while `COUNTING` is set, so parallel
@@ -54,8 +54,8 @@ fn count_allocs(f: impl FnOnce()) -> usize {
 // ---------------------------------------------------------------- fixtures
 const UR5_ORACLE: &str = include_str!("fixtures/ur5_public.json");
 const PANDA_ORACLE: &str = include_str!("fixtures/panda_public.json");
-const UR5_URDF: &str = include_str!("../robots/ur5_robot.urdf");
-const PANDA_URDF: &str = include_str!("../robots/panda_arm_hand.urdf");
+const UR5_URDF: &str = include_str!("../../core/robots/ur5_robot.urdf");
+const PANDA_URDF: &str = include_str!("../../core/robots/panda_arm_hand.urdf");
 
 #[derive(Deserialize)]
 struct Oracle {
@@ -539,7 +539,7 @@ fn presets_load() {
     panda.friction_torques(&[1.0; 7], &mut tf);
     assert!(tf.iter().all(|t| *t > 0.0));
     // The same files load from disk (relative URDF path).
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("robots/panda.toml");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../core/robots/panda.toml");
     let disk = Robot::load(path.to_str().unwrap()).unwrap();
     assert_eq!(disk.model, panda.model);
     assert_eq!(disk.config, panda.config);

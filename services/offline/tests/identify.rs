@@ -2,8 +2,8 @@
 //! model, fits a real UR5 excerpt to a stated residual, and the params file round-trips.
 use std::path::PathBuf;
 
-use wrenchflow_core::identify::{self, IdentifyOptions, JointIdent, Params, Recording};
-use wrenchflow_core::model::{self, Data, Friction, Payload, Robot};
+use wrenchflow_offline::identify::{self, IdentifyOptions, JointIdent, Params, Recording};
+use wrenchflow_offline::model::{self, Data, Friction, Payload, Robot};
 
 /// A 60 s, 125 Hz multi-sine trajectory through the robot with known gains, friction and
 /// payload; currents = torque / gain + noise.
@@ -215,7 +215,7 @@ fn params_round_trip_and_apply_checks_joint_count() {
 /// the default for both the lag and the velocity timing, whatever the robot file says.
 #[test]
 fn params_set_the_drive_timing_they_were_identified_under() {
-    use wrenchflow_core::model::VelocityTiming;
+    use wrenchflow_offline::model::VelocityTiming;
     let mut robot = Robot::load("ur5").unwrap();
     robot.config.velocity_timing = VelocityTiming::AtSample;
     robot.config.torque_lag_s = 0.004;
@@ -317,7 +317,7 @@ fn shipped_ur5_params_are_physically_consistent_with_m_positive_definite() {
     // on 20 000 pseudo-random poses (consistency implies it for every pose; this checks the
     // whole path from the file to the model).
     let mut robot = Robot::load("ur5").unwrap();
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("robots/ur5_ntnu_params.toml");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../core/robots/ur5_ntnu_params.toml");
     let params = Params::load(&path).unwrap();
     assert_eq!(params.bodies.len(), 6);
     for (k, b) in params.bodies.iter().enumerate() {

@@ -172,7 +172,7 @@ impl Params {
     /// Checks every value on its own (not against a robot); messages name the field.
     pub fn validate(&self) -> Result<(), String> {
         if let Some(lag) = self.torque_lag_s {
-            crate::drive::align::check_lag(lag)?;
+            crate::drive::check_lag(lag)?;
         }
         for (i, j) in self.joints.iter().enumerate() {
             if !j.drive_gain.is_finite() || j.drive_gain == 0.0 {

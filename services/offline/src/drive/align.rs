@@ -52,15 +52,7 @@ pub fn delay(t: &[f64], x: &[f64], n: usize, lag: f64) -> Vec<f64> {
     out
 }
 
-/// A lag value as the config and params files carry it: finite, ≥ 0 and below 0.1 s
-/// (a lag of several drive cycles would mean a mis-stamped log, not a drive).
-pub fn check_lag(lag: f64) -> Result<(), String> {
-    if lag.is_finite() && (0.0..0.1).contains(&lag) {
-        Ok(())
-    } else {
-        Err(format!("torque_lag_s = {lag}: must be finite, >= 0 and < 0.1 s"))
-    }
-}
+pub use crate::drive::check_lag;
 
 #[cfg(test)]
 mod tests {

@@ -4,7 +4,7 @@
 //! robot from a URDF, then the evaluation against the recording's truth. Prints one line:
 //! |F| RMSE, the worst joint's τ_ext RMSE, detection delay and false alarms.
 //!
-//! Run: `cargo run -p wrenchflow-core --example estimate_eval -- (URDF|ROBOT) TOOL_FRAME ESTIMATOR
+//! Run: `cargo run -p wrenchflow-offline --example estimate_eval -- (URDF|ROBOT) TOOL_FRAME ESTIMATOR
 //! INPUT.csv [CALIBRATION.toml] [--calibrate-from FREE.csv] [--params P] [--cutoff HZ] [--from T] [--to T] [-o EST.csv]`
 //!
 //! `--calibrate-from FREE.csv` runs `wrenchflow calibrate`'s routine (defaults) on that
@@ -12,14 +12,14 @@
 
 use std::path::PathBuf;
 
-use wrenchflow_core::drive::{DriveSource, ReplayOptions, ReplaySource};
-use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, kalman_calibration, EstimatorParams};
-use wrenchflow_core::eval::{self, EvalOptions};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::{write_estimate_csv, Pipeline};
-use wrenchflow_core::safety::CollisionRule;
+use wrenchflow_offline::drive::{DriveSource, ReplayOptions, ReplaySource};
+use wrenchflow_offline::dynamics::{ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, kalman_calibration, EstimatorParams};
+use wrenchflow_offline::eval::{self, EvalOptions};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::{write_estimate_csv, Pipeline};
+use wrenchflow_offline::safety::CollisionRule;
 
 fn main() -> Result<(), String> {
     let mut pos = Vec::new();
@@ -51,8 +51,8 @@ fn main() -> Result<(), String> {
         if urdf.ends_with(".urdf") { Robot::from_urdf(urdf.as_ref(), tool) } else { Robot::load(urdf) }.map_err(|e| e.to_string())?;
     let mut robot = robot;
     if let Some(p) = &params_file {
-        let params = wrenchflow_core::identify::params::Params::load(p)?;
-        wrenchflow_core::identify::params::apply(&mut robot, &params)?;
+        let params = wrenchflow_offline::identify::params::Params::load(p)?;
+        wrenchflow_offline::identify::params::apply(&mut robot, &params)?;
     }
     let n = robot.model.nv;
     let ropts = ReplayOptions::for_robot(&robot, "robot");
@@ -64,7 +64,7 @@ fn main() -> Result<(), String> {
         let open = |p: &std::path::Path| -> Result<_, String> {
             let src = ReplaySource::open(p, ropts.clone()).map_err(|e| e.to_string())?;
             let stage =
-                wrenchflow_core::dynamics::ModelStage::new(Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(rate))?;
+                wrenchflow_offline::dynamics::ModelStage::new(Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(rate))?;
             Ok((stage, Box::new(src) as Box<dyn DriveSource>))
         };
         let opts = kalman_calibration::CalibrateOptions::for_rate(rate);

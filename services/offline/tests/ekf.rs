@@ -6,14 +6,14 @@
 //! The simulated arm's model mismatch is switched off (the UR5 preset then is the true
 //! model, as for the public MuJoCo sets); sensor noise and quantisation stay on.
 
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, ekf::EkfNoise, Ekf, Estimator, EstimatorInput, EstimatorOutput, EstimatorParams};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::Pipeline;
-use wrenchflow_core::safety::CollisionRule;
-use wrenchflow_core::sim::{Scenario, Simulator};
+use wrenchflow_offline::drive::{DriveSample, DriveSource};
+use wrenchflow_offline::dynamics::{ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, ekf::EkfNoise, Ekf, Estimator, EstimatorInput, EstimatorOutput, EstimatorParams};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::Pipeline;
+use wrenchflow_offline::safety::CollisionRule;
+use wrenchflow_offline::sim::{Scenario, Simulator};
 
 #[path = "common/count_alloc.rs"]
 mod count_alloc;

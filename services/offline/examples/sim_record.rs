@@ -2,13 +2,13 @@
 //! columns of `../shared/data/README.md`: t, q_i, qd_i, tau_i, fext_*, tau_ext_i, contact),
 //! so `wrenchflow estimate` / `eval` score an estimator on any scenario.
 //!
-//! Run: `cargo run -p wrenchflow-core --example sim_record -- SCENARIO OUT.csv`
-//! (SCENARIO a built-in name or a TOML path, e.g. `services/core/scenarios/panda_probing.toml`).
+//! Run: `cargo run -p wrenchflow-offline --example sim_record -- SCENARIO OUT.csv`
+//! (SCENARIO a built-in name or a TOML path, e.g. `services/offline/scenarios/panda_probing.toml`).
 
 use std::io::Write;
 
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::sim::{Scenario, Simulator};
+use wrenchflow_offline::drive::{DriveSample, DriveSource};
+use wrenchflow_offline::sim::{Scenario, Simulator};
 
 fn main() -> Result<(), String> {
     let args: Vec<String> = std::env::args().skip(1).collect();

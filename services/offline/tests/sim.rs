@@ -1,11 +1,11 @@
-//! Behaviour of the built-in simulator (`wrenchflow_core::sim`).
+//! Behaviour of the built-in simulator (`wrenchflow_offline::sim`).
 
 use nalgebra::{DMatrix, Vector3};
-use wrenchflow_core::drive::{DriveError, DriveSample, DriveSource};
-use wrenchflow_core::model::{forward_kinematics, frame_jacobian, frame_placement, gravity, Data, Robot};
-use wrenchflow_core::msg::TorqueSource;
-use wrenchflow_core::sim::scenario::BUILTIN;
-use wrenchflow_core::sim::{Load, PerJoint, Scenario, Simulator, TorqueSignal};
+use wrenchflow_offline::drive::{DriveError, DriveSample, DriveSource};
+use wrenchflow_offline::model::{forward_kinematics, frame_jacobian, frame_placement, gravity, Data, Robot};
+use wrenchflow_offline::msg::TorqueSource;
+use wrenchflow_offline::sim::scenario::BUILTIN;
+use wrenchflow_offline::sim::{Load, PerJoint, Scenario, Simulator, TorqueSignal};
 
 #[path = "common/count_alloc.rs"]
 mod count_alloc;
@@ -369,7 +369,7 @@ fn bad_commands_are_errors() {
         }
     }
     // A rejected command leaves the scenario in charge.
-    assert_eq!(s.target_mode(), wrenchflow_core::sim::TargetMode::Trajectory);
+    assert_eq!(s.target_mode(), wrenchflow_offline::sim::TargetMode::Trajectory);
     s.command(&ok, &[0.0; 6]).unwrap();
 }
 

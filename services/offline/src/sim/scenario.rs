@@ -2,7 +2,7 @@
 //! simulated robot is compared with the estimators' preset, how noisy its sensors are,
 //! what it does on its own and which external loads act when.
 //!
-//! The shipped scenarios (`services/core/scenarios/*.toml`) are embedded so a binary can
+//! The shipped scenarios (`services/offline/scenarios/*.toml`) are embedded so a binary can
 //! run them by name; any other path is read from disk. Unknown fields are errors (a typo
 //! must not silently fall back to a default), and every error names the file.
 

@@ -4,9 +4,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-use wrenchflow_core::drive::{DriveError, DriveSample, DriveSource, ReplayOptions, ReplaySource, TruthSample};
-use wrenchflow_core::msg::{self, TorqueSource};
-use wrenchflow_core::recording::{Compression, Recorder, RecorderOptions};
+use wrenchflow_offline::drive::{DriveError, DriveSample, DriveSource, ReplayOptions, ReplaySource, TruthSample};
+use wrenchflow_offline::msg::{self, TorqueSource};
+use wrenchflow_offline::recording::{Compression, Recorder, RecorderOptions};
 
 const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/replay");
 /// Current → torque gains used for the UR5 excerpt (any finite values do for replay).
@@ -368,7 +368,7 @@ fn record(path: &Path, robot: &str, samples: &[DriveSample], chunk: u64) -> Reco
         },
     )
     .unwrap();
-    let keys = wrenchflow_core::keys::Keys::new(robot);
+    let keys = wrenchflow_offline::keys::Keys::new(robot);
     for (seq, s) in samples.iter().enumerate() {
         let (js, truth) = to_messages(robot, seq as u64, s);
         let ns = js.header.as_ref().unwrap().stamp_ns;

@@ -3,19 +3,19 @@
 //! run the trained estimator through the graph's in-process data path on the held-out
 //! file and print R and RMSE per joint against its `tau_ext_*` truth.
 //!
-//! Run: cargo run --release -p wrenchflow-core --example svr_lofo -- URDF TOOL_FRAME FILE.csv...
+//! Run: cargo run --release -p wrenchflow-offline --example svr_lofo -- URDF TOOL_FRAME FILE.csv...
 //! A joint "carries load" in a file when its true τ_ext has a standard deviation of at
 //! least 0.5 N·m (ten times the simulated torque noise σ of 0.05 N·m).
 use std::path::Path;
 
-use wrenchflow_core::drive::replay::{ReplayOptions, ReplaySource};
-use wrenchflow_core::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::svr::SvrEstimator;
-use wrenchflow_core::learn::svr_train::{self, TrainOptions};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::Pipeline;
-use wrenchflow_core::safety::CollisionRule;
+use wrenchflow_offline::drive::replay::{ReplayOptions, ReplaySource};
+use wrenchflow_offline::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::svr::SvrEstimator;
+use wrenchflow_offline::learn::svr_train::{self, TrainOptions};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::Pipeline;
+use wrenchflow_offline::safety::CollisionRule;
 
 fn main() -> Result<(), String> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -77,7 +77,7 @@ fn main() -> Result<(), String> {
         for j in 0..n {
             let truth = &recs[h].y[j];
             let est: Vec<f64> = rows.iter().map(|r| r.tau_ext[j]).collect();
-            let m = wrenchflow_core::eval::metrics::compute(truth, &est);
+            let m = wrenchflow_offline::eval::metrics::compute(truth, &est);
             let r = m.r.unwrap_or(f64::NAN);
             let mark = if carries_load(truth) {
                 loaded.push(r);

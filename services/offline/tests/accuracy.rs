@@ -15,19 +15,19 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use wrenchflow_core::drive::{DriveSource, ReplayOptions, ReplaySource};
-use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, EstimatorParams};
-use wrenchflow_core::eval::{self, EvalOptions, EvalReport};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
-use wrenchflow_core::safety::CollisionRule;
+use wrenchflow_offline::drive::{DriveSource, ReplayOptions, ReplaySource};
+use wrenchflow_offline::dynamics::{ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, EstimatorParams};
+use wrenchflow_offline::eval::{self, EvalOptions, EvalReport};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
+use wrenchflow_offline::safety::CollisionRule;
 
 const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/accuracy");
 // The URDFs the simulations were generated from (byte-identical to shared/oracle/urdf/).
-const PANDA_URDF: &str = include_str!("../robots/panda_arm_hand.urdf");
-const UR5_URDF: &str = include_str!("../robots/ur5_robot.urdf");
+const PANDA_URDF: &str = include_str!("../../core/robots/panda_arm_hand.urdf");
+const UR5_URDF: &str = include_str!("../../core/robots/ur5_robot.urdf");
 
 const F_BAR: f64 = 1.0;
 const TAU_BAR: f64 = 0.3;

@@ -27,7 +27,6 @@
 
 pub mod consistent;
 pub mod data;
-pub mod params;
 
 use std::borrow::Cow;
 use std::fmt;
@@ -35,9 +34,9 @@ use std::path::PathBuf;
 
 use nalgebra::{DMatrix, DVector};
 
+pub use crate::model::params::{self, apply, BodyIdent, JointIdent, Params};
 use crate::model::{self, Data, Inertia, Model, Payload, Robot};
 pub use data::{prepare, Prepared, Recording};
-pub use params::{apply, BodyIdent, JointIdent, Params};
 
 /// Standard deviations of the Gaussian prior on each body's inertial parameters (around
 /// the robot's URDF values), used when `fit_bodies` is on.

@@ -11,14 +11,14 @@
 #![allow(clippy::approx_constant)] // the scenarios' home pose is written as ±1.5708
 
 use nalgebra::Vector3;
-use wrenchflow_core::control::{ControlInput, ControllerConfig, HybridController, Outcome, Phase};
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, EstimatorOutput, EstimatorParams};
-use wrenchflow_core::mapping::{wrench_sample, DampingConfig};
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::msg::Header;
-use wrenchflow_core::sim::{Scenario, Simulator};
+use wrenchflow_offline::control::{ControlInput, ControllerConfig, HybridController, Outcome, Phase};
+use wrenchflow_offline::drive::{DriveSample, DriveSource};
+use wrenchflow_offline::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, EstimatorOutput, EstimatorParams};
+use wrenchflow_offline::mapping::{wrench_sample, DampingConfig};
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::msg::Header;
+use wrenchflow_offline::sim::{Scenario, Simulator};
 
 #[path = "common/count_alloc.rs"]
 mod count_alloc;
@@ -116,7 +116,7 @@ fn run_loop(setpoint: f64, seconds: f64, stiffness: f64, drive_scale: f64, edit:
     let mut ctrl = HybridController::new(&robot, cfg).unwrap();
     // Travel along the path axis; lateral error along the other in-plane axis (x or y).
     let path_axis = ctrl.config().path_axis.index();
-    assert!(path_axis < 2 && ctrl.config().force_axes.contains(wrenchflow_core::control::Axis::Z));
+    assert!(path_axis < 2 && ctrl.config().force_axes.contains(wrenchflow_offline::control::Axis::Z));
     let damping = DampingConfig::default();
 
     let mut ds = DriveSample::with_joints(n);
@@ -174,7 +174,7 @@ fn closed_loop_holds_40_n_along_the_grinding_path() {
     assert!(path.len() as f64 >= 0.99 * path_seconds * 1000.0, "only {} path samples", path.len());
     let all = stats(&path, 40.0);
     // Turning points: within ±0.3 s of each turn (the path speed is zero there).
-    let ctrl_path = wrenchflow_core::control::LinePath::new(0.2, 0.1, 0.5).unwrap();
+    let ctrl_path = wrenchflow_offline::control::LinePath::new(0.2, 0.1, 0.5).unwrap();
     let ts = ctrl_path.stroke_time();
     let near_turn: Vec<_> = path
         .iter()
@@ -288,7 +288,7 @@ fn closed_loop_holds_40_n_on_a_radial_stroke() {
     // Along tool y the stroke runs towards the base: shoulder lift, elbow and wrist move,
     // and their unmodelled friction maps straight into the estimated F_z (the
     // estimate's error vs truth is about 3× that of the tangential stroke).
-    let run = run_loop(40.0, 20.0, 2.0e4, 1.0, |c| c.path_axis = wrenchflow_core::control::Axis::Y);
+    let run = run_loop(40.0, 20.0, 2.0e4, 1.0, |c| c.path_axis = wrenchflow_offline::control::Axis::Y);
     assert!(!run.trace.is_empty(), "never reached the path phase: {:?}", run.phases);
     let s = stats(&run.trace, 40.0);
     println!(

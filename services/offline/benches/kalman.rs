@@ -1,14 +1,14 @@
 //! Cost per step of the Kalman filters (`ckf`, `akf`, paper 001) next to the momentum
 //! observer and `direct`, on real model samples (2 s of the built-in simulator's free
 //! motion, UR5 6 joints and Panda 7 joints, state n + 6 = 12 / 13), cycled with a
-//! monotonic clock. Run: `cargo bench -p wrenchflow-core --bench kalman`.
+//! monotonic clock. Run: `cargo bench -p wrenchflow-offline --bench kalman`.
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, EstimatorInput, EstimatorOutput, EstimatorParams};
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::msg::{Header, ModelSample};
-use wrenchflow_core::sim::{Scenario, Simulator};
+use wrenchflow_offline::drive::{DriveSample, DriveSource};
+use wrenchflow_offline::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, EstimatorInput, EstimatorOutput, EstimatorParams};
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::msg::{Header, ModelSample};
+use wrenchflow_offline::sim::{Scenario, Simulator};
 
 fn samples(scenario: &str, robot: &Robot) -> Vec<ModelSample> {
     let mut sc = Scenario::load(scenario).expect("scenario");

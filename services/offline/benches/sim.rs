@@ -2,8 +2,8 @@
 //! (4 physics substeps per period) for a few scenarios.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::sim::{Scenario, Simulator};
+use wrenchflow_offline::drive::{DriveSample, DriveSource};
+use wrenchflow_offline::sim::{Scenario, Simulator};
 
 fn ten_seconds(c: &mut Criterion) {
     let mut g = c.benchmark_group("sim_10s_1kHz");

@@ -4,18 +4,18 @@
 
 use std::path::{Path, PathBuf};
 
-use wrenchflow_core::drive::{DriveSource, ReplayOptions, ReplaySource};
-use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, EstimatorParams, ALGORITHMS};
-use wrenchflow_core::eval::compare::{self, CompareOptions, EstimatorRun, TimedEstimator};
-use wrenchflow_core::eval::{self, EvalOptions};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
-use wrenchflow_core::safety::CollisionRule;
+use wrenchflow_offline::drive::{DriveSource, ReplayOptions, ReplaySource};
+use wrenchflow_offline::dynamics::{ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, EstimatorParams, ALGORITHMS};
+use wrenchflow_offline::eval::compare::{self, CompareOptions, EstimatorRun, TimedEstimator};
+use wrenchflow_offline::eval::{self, EvalOptions};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::{write_estimate_csv, EstimateRow, Pipeline};
+use wrenchflow_offline::safety::CollisionRule;
 
 const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/accuracy");
-const PANDA_URDF: &str = include_str!("../robots/panda_arm_hand.urdf");
+const PANDA_URDF: &str = include_str!("../../core/robots/panda_arm_hand.urdf");
 
 fn scratch(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("compare-tests").join(format!("{}-{name}", std::process::id()));

@@ -12,18 +12,18 @@
 
 use std::path::{Path, PathBuf};
 
-use wrenchflow_core::drive::{DriveSource, ReplayOptions, ReplaySource};
-use wrenchflow_core::dynamics::{ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, stiction, EstimatorParams, StictionDeadband};
-use wrenchflow_core::eval::{self, EvalOptions, Segment};
-use wrenchflow_core::identify::{apply, Params};
-use wrenchflow_core::mapping::{DampingConfig, WrenchPrior};
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::{write_estimate_csv, Pipeline};
-use wrenchflow_core::safety::CollisionRule;
+use wrenchflow_offline::drive::{DriveSource, ReplayOptions, ReplaySource};
+use wrenchflow_offline::dynamics::{ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, stiction, EstimatorParams, StictionDeadband};
+use wrenchflow_offline::eval::{self, EvalOptions, Segment};
+use wrenchflow_offline::identify::{apply, Params};
+use wrenchflow_offline::mapping::{DampingConfig, WrenchPrior};
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::{write_estimate_csv, Pipeline};
+use wrenchflow_offline::safety::CollisionRule;
 
 const INPUT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/eval/ur5_standstill_forcesensor_fx.csv");
-const PARAMS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/robots/ur5_ntnu_params.toml");
+const PARAMS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../core/robots/ur5_ntnu_params.toml");
 
 /// |F| RMSE of (ours, UR's own) against the sensor at `fraction` of the Coulomb band.
 fn score(fraction: f64) -> (f64, f64) {

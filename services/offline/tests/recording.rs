@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use prost::Message as _;
-use wrenchflow_core::msg::{self, MessageName};
-use wrenchflow_core::recording::{read_messages, read_messages_from_slice, Compression, Recorder, RecorderOptions, RecordingError};
+use wrenchflow_offline::msg::{self, MessageName};
+use wrenchflow_offline::recording::{read_messages, read_messages_from_slice, Compression, Recorder, RecorderOptions, RecordingError};
 
 fn tmp(name: &str) -> PathBuf {
     static N: AtomicUsize = AtomicUsize::new(0);

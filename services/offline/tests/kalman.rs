@@ -6,16 +6,16 @@
 
 use std::path::PathBuf;
 
-use wrenchflow_core::drive::{DriveSample, DriveSource};
-use wrenchflow_core::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::kalman::{KalmanFilter, KalmanVariant};
-use wrenchflow_core::estimator::kalman_calibration::{self, CalibrateOptions, KalmanCalibration};
-use wrenchflow_core::estimator::{self, Estimator, EstimatorInput, EstimatorOutput, EstimatorParams};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::Pipeline;
-use wrenchflow_core::safety::CollisionRule;
-use wrenchflow_core::sim::{Load, Scenario, Simulator};
+use wrenchflow_offline::drive::{DriveSample, DriveSource};
+use wrenchflow_offline::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::kalman::{KalmanFilter, KalmanVariant};
+use wrenchflow_offline::estimator::kalman_calibration::{self, CalibrateOptions, KalmanCalibration};
+use wrenchflow_offline::estimator::{self, Estimator, EstimatorInput, EstimatorOutput, EstimatorParams};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::Pipeline;
+use wrenchflow_offline::safety::CollisionRule;
+use wrenchflow_offline::sim::{Load, Scenario, Simulator};
 
 #[path = "common/count_alloc.rs"]
 mod count_alloc;
@@ -218,7 +218,7 @@ fn bad_samples_are_rejected_by_name_and_the_filter_goes_on() {
     let mut seq = 0;
     while sim.next_sample(&mut sample).unwrap() {
         seq += 1;
-        let header = wrenchflow_core::msg::Header::source("ur5", seq, 0, sample.t);
+        let header = wrenchflow_offline::msg::Header::source("ur5", seq, 0, sample.t);
         let js = sample.to_joint_state(header, false);
         stage.step(sample.t, &js.q, &js.qd).unwrap();
         let mut ms = stage.to_model_sample(js);

@@ -3,16 +3,16 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use wrenchflow_core::drive::replay::{ReplayOptions, ReplaySource};
-use wrenchflow_core::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
-use wrenchflow_core::estimator::{self, EstimatorParams};
-use wrenchflow_core::learn::pso::{minimize, PsoOptions};
-use wrenchflow_core::learn::svr::{train_smo, JointModel, SmoOptions, SvrModel};
-use wrenchflow_core::learn::svr_train::{self, TrainOptions};
-use wrenchflow_core::mapping::DampingConfig;
-use wrenchflow_core::model::Robot;
-use wrenchflow_core::pipeline::Pipeline;
-use wrenchflow_core::safety::CollisionRule;
+use wrenchflow_offline::drive::replay::{ReplayOptions, ReplaySource};
+use wrenchflow_offline::dynamics::{ModelStage, ModelStageConfig, RigidBodyDynamics};
+use wrenchflow_offline::estimator::{self, EstimatorParams};
+use wrenchflow_offline::learn::pso::{minimize, PsoOptions};
+use wrenchflow_offline::learn::svr::{train_smo, JointModel, SmoOptions, SvrModel};
+use wrenchflow_offline::learn::svr_train::{self, TrainOptions};
+use wrenchflow_offline::mapping::DampingConfig;
+use wrenchflow_offline::model::Robot;
+use wrenchflow_offline::pipeline::Pipeline;
+use wrenchflow_offline::safety::CollisionRule;
 
 fn target(x: &[f64]) -> f64 {
     x[0].sin() + 0.5 * x[1] * x[1]
@@ -287,7 +287,7 @@ fn trained_estimator_predicts_a_synthetic_recording() {
     assert!(rejected.is_empty(), "{rejected:?}");
     for j in 0..7 {
         let est: Vec<f64> = rows.iter().map(|r| r.tau_ext[j]).collect();
-        let m = wrenchflow_core::eval::metrics::compute(&truth[j], &est);
+        let m = wrenchflow_offline::eval::metrics::compute(&truth[j], &est);
         assert!(m.r.unwrap() > 0.95, "joint {}: {m:?}", j + 1);
     }
 

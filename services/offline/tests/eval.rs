@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use wrenchflow_core::eval::{self, csv::Table, events, metrics, EvalError, EvalOptions, Reference, Segment};
+use wrenchflow_offline::eval::{self, csv::Table, events, metrics, EvalError, EvalOptions, Reference, Segment};
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/eval").join(name)
