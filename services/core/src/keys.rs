@@ -1,4 +1,4 @@
-//! Every key expression of the graph, defined once (../shared/DESIGN.md, "Key expressions").
+//! Every key expression of the graph, defined once (docs/design.md, "Key expressions").
 
 /// The key expressions of one robot's graph.
 #[derive(Debug, Clone)]

@@ -1,6 +1,9 @@
-//! wrenchflow's pure core: wire messages, key expressions, robot model and dynamics,
-//! drive sources and the algorithm step functions. Nothing here touches Zenoh, so every
-//! piece is testable and benchmarkable in one process (../shared/DESIGN.md, principle 1).
+//! wrenchflow's live core: wire messages, key expressions, the robot model and its
+//! dynamics, the estimators, wrench mapping, safety rules, the control law and the
+//! `Stage` shape every stage of the graph has. Nothing here touches Zenoh, so every piece
+//! is testable and benchmarkable in one process (docs/design.md, principle 1); the
+//! offline tools (evaluation, identification, training, the simulator, replay) are
+//! `wrenchflow-offline`.
 
 pub mod control;
 pub mod drive;

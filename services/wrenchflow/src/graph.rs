@@ -406,7 +406,18 @@ impl Running {
                 .filter_map(|(n, c)| c.try_wait().ok().flatten().map(|s: ExitStatus| (n.clone(), s.success(), s.to_string())))
                 .collect(),
             Instances::Threads { threads, .. } => {
-                threads.iter().filter(|(_, t)| t.is_finished()).map(|(n, _)| (n.clone(), true, "ended".to_string())).collect()
+                // A finished thread is joined for its result (and so reported once).
+                let mut ended = Vec::new();
+                while let Some(k) = threads.iter().position(|(_, t)| t.is_finished()) {
+                    let (name, t) = threads.remove(k);
+                    let (ok, detail) = match t.join() {
+                        Ok(Ok(())) => (true, "ended".to_string()),
+                        Ok(Err(e)) => (false, format!("{e:#}")),
+                        Err(_) => (false, "panicked".to_string()),
+                    };
+                    ended.push((name, ok, detail));
+                }
+                ended
             }
         };
         if let Some((stage, _, detail)) = ended.iter().find(|(n, _, _)| !n.starts_with(source)) {

@@ -1,5 +1,5 @@
 //! Learned dynamics (paper 003): gradient-boosted trees per joint on (q, q̇) → τ, as
-//! `--model gbt` (the trees are the whole model) or `--model rnea+gbt` (the trees learn
+//! `--dynamics gbt` (the trees are the whole model) or `--dynamics rnea+gbt` (the trees learn
 //! what the rigid body misses — the direction of paper 003's conclusion).
 //!
 //! What goes in each `DynamicsTerms` field. Every estimator reads more than τ_model (the

@@ -1,5 +1,5 @@
 //! Rigid-body dynamics from the URDF (RNEA, CRBA, Coriolis) plus the robot config's
-//! friction model: the default `DynamicsModel` (`--model rnea`).
+//! friction model: the default `DynamicsModel` (`--dynamics rnea`).
 
 use super::{DynamicsModel, DynamicsTerms};
 use crate::model::{self, Data, Model, Robot};
