@@ -52,7 +52,8 @@ async fn up_runs_the_demo_graph_file_and_sigterm_takes_it_down() {
         .unwrap();
 
     // Every stage of the file is up and answers on its status key.
-    let want = ["drive-bridge/main", "dynamics/main", "estimator/momentum", "wrench-mapper/main", "safety-monitor/main", "force-controller/main"];
+    let want =
+        ["drive-bridge/main", "dynamics/main", "estimator/momentum", "wrench-mapper/main", "safety-monitor/main", "force-controller/main"];
     let t0 = Instant::now();
     let mut seen: Vec<String> = Vec::new();
     while !want.iter().all(|w| seen.iter().any(|s| s == w)) {
