@@ -11,7 +11,7 @@
 //! plus collision-detection delay, misses and false alarms against the truth's events.
 //!
 //! ```no_run
-//! # use wrenchflow_core::eval::{evaluate, EvalOptions};
+//! # use wrenchflow_offline::eval::{evaluate, EvalOptions};
 //! # use std::path::Path;
 //! let report = evaluate(Path::new("rec.csv"), Path::new("est.csv"), &EvalOptions::default()).unwrap();
 //! println!("{report}");
