@@ -33,8 +33,8 @@ pub struct EstimatorArgs {
     #[arg(long, value_name = "PATH")]
     pub calibration: Option<PathBuf>,
     /// Dead-zone at rest against static friction, as a fraction of each joint's identified
-    /// Coulomb friction (0: off; no effect on a joint without friction) [default: 1/√3,
-    /// the friction's 1-σ if uniform over ±F_c], see `estimator::stiction`.
+    /// Coulomb friction (0: off; no effect on a joint without friction; the default 1/√3
+    /// is the friction's 1-σ if uniform over ±F_c), see `estimator::stiction`.
     #[arg(long, value_name = "F", default_value_t = estimator::stiction::DEFAULT_FRACTION)]
     pub stiction_band: f64,
 }
