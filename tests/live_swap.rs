@@ -200,7 +200,11 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
     assert_eq!(out.status.code(), Some(2), "refused swap exit code");
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(stderr.contains("refused: nosuch is not running"), "{stderr}");
-    let out = cli("b", p[32]);
+    // A swap to the instance already active is answered as such. Which one that is is
+    // read off the active stream: on a loaded host a deadline fail-over may have moved it
+    // back since the swap above (seen once on a fresh CI clone: b → a 100 ms after it).
+    let now_active = latest(&wrench).expect("active samples").id;
+    let out = cli(&now_active, p[32]);
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "already active");
 
     // 2. 20 swaps back and forth, 100 ms apart.
