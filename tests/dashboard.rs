@@ -23,6 +23,9 @@ fn num(v: &Value) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_in_headless_chromium_plots_and_swaps() {
+    // The stage binaries first: on a fresh clone `bin` builds them, and that build must
+    // not overlap the 1 kHz graph.
+    let _ = bin("drive-bridge");
     // Fails first, and clearly, without a browser. Started before the graph, so that
     // chromium's own start-up does not starve the 1 kHz graph on a 2-core machine.
     let mut b = Browser::launch_blank().await;
@@ -36,6 +39,11 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     // mapper allows (its ring holds 256 samples), and under the monitor's 50 ms.
     spec.wrench_mapper.deadline_samples = 120;
     spec.wrench_mapper.deadline_ms = 45.0;
+    // Staleness is safety's subject, not this page's: as in `graphs/demo.toml`, the
+    // monitor's deadline is the drive bridge's own 100 ms watchdog. On two fresh CI-class
+    // clones a 58 ms stall 0.3 s into the stream (chromium starting beside the graph)
+    // latched a stop before the page was looked at.
+    spec.safety_monitor.deadline_ms = 100.0;
     let hub = session(&spec.hub_args()).await;
     let _graph = spawn_graph(&spec, &hub);
     wait_for_wrench(&hub, wire, Duration::from_secs(60)).await;
