@@ -23,9 +23,6 @@ fn num(v: &Value) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_in_headless_chromium_plots_and_swaps() {
-    // The stage binaries first: on a fresh clone `bin` builds them, and that build must
-    // not overlap the 1 kHz graph.
-    let _ = bin("drive-bridge");
     // Fails first, and clearly, without a browser. Started before the graph, so that
     // chromium's own start-up does not starve the 1 kHz graph on a 2-core machine.
     let mut b = Browser::launch_blank().await;

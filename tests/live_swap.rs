@@ -107,7 +107,7 @@ impl Graph {
         e.id = Some(id.to_string());
         let k = (self.next_port - self.spec.base_port - 1) as usize;
         self.next_port += 1;
-        let a = self.spec.argv(k, &StageSpec::Estimator(e));
+        let a = self.spec.argv(k, &StageSpec::Estimator(e)).unwrap();
         self.procs.push((format!("estimator/{id}"), Proc::spawn("estimator", &a)));
     }
     fn proc(&mut self, name: &str) -> &mut Proc {
@@ -366,6 +366,6 @@ async fn swap_failover_and_loss_at_1khz_keep_the_active_stream_whole() {
 struct ZenohArgsCli;
 impl ZenohArgsCli {
     fn args(own: u16, hub: u16) -> Vec<String> {
-        node_args(own, Some(hub)).to_cli()
+        node_args(own, Some(hub)).to_cli().unwrap()
     }
 }

@@ -31,13 +31,13 @@ fn joint_state_seqs(path: &std::path::Path) -> (Vec<u64>, usize, bool, u64) {
 fn start_recorder(port: u16, hub: u16, out: &std::path::Path) -> Proc {
     // Subcommand flags come after the subcommand.
     let mut v = vec!["record".to_string()];
-    v.extend(node_args(port, Some(hub)).to_cli());
+    v.extend(node_args(port, Some(hub)).to_cli().unwrap());
     v.extend(args(&["--name", "ur5", "--flush-ms", "200", "-o", out.to_str().unwrap()]));
     Proc::spawn("wrenchflow", &v)
 }
 
 fn start_bridge(port: u16, hub: u16, seconds: u32) -> Proc {
-    let mut a = node_args(port, Some(hub)).to_cli();
+    let mut a = node_args(port, Some(hub)).to_cli().unwrap();
     a.extend(args(&[
         "--robot",
         "ur5",

@@ -23,7 +23,7 @@ async fn collect(robot: &str, bridge_args: Vec<String>, timeout: Duration) -> Co
     let truth_sub = session.declare_subscriber(format!("wf/{robot}/truth")).with(zenoh::handlers::FifoChannel::new(1 << 16)).await.unwrap();
     let _token = session.liveliness().declare_token(format!("wf/{robot}/alive/test/collector")).await.unwrap();
 
-    let mut a = node_args(p[1], Some(p[0])).to_cli();
+    let mut a = node_args(p[1], Some(p[0])).to_cli().unwrap();
     a.extend(bridge_args);
     a.extend(args(&["--no-safety-watchdog", "--wait-for", &format!("wf/{robot}/alive/test/*")]));
     let mut bridge = Proc::spawn("drive-bridge", &a);

@@ -47,7 +47,7 @@ impl ZenohArgs {
     }
 
     /// The flags as command-line arguments, to pass on to a child process.
-    pub fn to_cli(&self) -> Vec<String> {
+    pub fn to_cli(&self) -> Result<Vec<String>, wrenchflow_core::stage::StageError> {
         wrenchflow_core::stage::to_argv(self)
     }
 

@@ -199,12 +199,16 @@ async fn bridge(
     let state_sub = subscribe(session, keys.safety_state()).await?;
     {
         let hold = hold.clone();
+        let status = status.clone();
         let shutdown = shutdown.clone();
         tokio::spawn(async move {
             loop {
                 let s = tokio::select! { _ = shutdown.cancelled() => break, s = state_sub.recv_async() => s };
                 let Ok(s) = s else { break };
-                let st = <SafetyState as prost::Message>::decode(&*s.payload().to_bytes()).ok();
+                // An unreadable state is still the monitor speaking (a heartbeat); it is named
+                // and counted, and cannot latch or release a stop.
+                let st =
+                    decode::<SafetyState>(s.key_expr().as_str(), &s.payload().to_bytes()).map_err(|e| status.reject("malformed", e)).ok();
                 lock(&hold).on_safety_state(st.as_ref(), mono());
             }
         });

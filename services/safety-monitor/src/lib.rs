@@ -184,7 +184,7 @@ impl SafetyArgs {
     }
 
     /// The flags as command-line arguments, to pass on to a child process.
-    pub fn to_cli(&self) -> Vec<String> {
+    pub fn to_cli(&self) -> Result<Vec<String>, StageError> {
         to_argv(self)
     }
 }

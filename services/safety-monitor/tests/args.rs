@@ -70,7 +70,7 @@ fn region_limit_and_joint_limits() {
     assert!((c.monitor.deadline_s - 0.020).abs() < 1e-12);
     assert_eq!((c.monitor.seq_tolerance, c.instance.as_str()), (2, "b"));
     // The flags survive a round trip to a child process's command line.
-    let again = cli.safety.to_cli();
+    let again = cli.safety.to_cli().unwrap();
     let again: Vec<&str> = again.iter().map(|s| s.as_str()).collect();
     assert_eq!(parse(&again).unwrap().safety, cli.safety);
 

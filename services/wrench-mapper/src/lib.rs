@@ -443,9 +443,13 @@ async fn on_sample(
     let received = now_ns();
     let key = s.key_expr().as_str();
     let id = key.strip_prefix(prefix).unwrap_or(key);
-    let inbox = inboxes.entry(id.to_string()).or_insert_with(|| Inbox::new(status.clone()));
-    let ext = match inbox.admit_sample::<ExternalTorque>(s, received) {
-        Ok(a) => a.msg,
+    // Looked up before inserting: `entry` would allocate the id's String on every sample.
+    if !inboxes.contains_key(id) {
+        inboxes.insert(id.to_string(), Inbox::new(status.clone()));
+    }
+    let Some(inbox) = inboxes.get_mut(id) else { return Ok(()) };
+    let (ext, seq) = match inbox.admit_sample::<ExternalTorque>(s, received) {
+        Ok(a) => (a.msg, a.seq),
         Err(r) => {
             sel.on_fault(id, r.message, now_s);
             return Ok(());
@@ -457,12 +461,11 @@ async fn on_sample(
         sel.on_fault(id, e, now_s);
         return Ok(());
     }
-    let Some(header) = ext.header.as_ref() else { return Ok(()) };
     let started = Instant::now();
     let mut w = match wrench_sample_with(&ext, false, &config.damping, config.prior.as_ref()) {
         Ok(w) => w,
         Err(e) => {
-            let e = format!("{key} seq {}: {e}", header.seq);
+            let e = format!("{key} seq {seq}: {e}");
             status.reject("bad_input", e.clone());
             sel.on_fault(id, e, now_s);
             return Ok(());

@@ -12,7 +12,9 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use wrenchflow_bus::{spawn_thread, CancellationToken, RobotArgs, Service, StageThread, ZenohArgs};
 use wrenchflow_core::keys::{self, Keys};
-use wrenchflow_core::stage::{to_argv, DynamicsStage, DynamicsStageArgs, EstimatorStage, EstimatorStageArgs, Stage, StageContext};
+use wrenchflow_core::stage::{
+    to_argv, DynamicsStage, DynamicsStageArgs, EstimatorStage, EstimatorStageArgs, Stage, StageContext, StageError,
+};
 use wrenchflow_drive_bridge::{BridgeArgs, DriveBridge};
 use wrenchflow_force_controller::{ForceController, ForceControllerArgs};
 use wrenchflow_safety_monitor::{SafetyArgs, SafetyMonitorStage};
@@ -97,7 +99,7 @@ impl StageSpec {
     }
 
     /// The stage's own flags, from its `Args`.
-    pub fn argv(&self) -> Vec<String> {
+    pub fn argv(&self) -> Result<Vec<String>, StageError> {
         match self {
             StageSpec::DriveBridge(a) => to_argv(a),
             StageSpec::Dynamics(a) => to_argv(a),
@@ -184,8 +186,8 @@ impl Graph {
         Ok(g)
     }
 
-    pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_default()
+    pub fn to_toml(&self) -> anyhow::Result<String> {
+        toml::to_string(self).map_err(|e| anyhow::anyhow!("graph as TOML: {e}"))
     }
 
     /// What one graph must be: a source, unique estimator ids, an active one among them.
@@ -271,15 +273,16 @@ impl Graph {
     /// (instance name, binary, full argv) of every stage in start order, as the process
     /// graph starts them.
     pub fn command_lines(&self, extra_wait: &[String]) -> anyhow::Result<Vec<(String, String, Vec<String>)>> {
-        Ok(self.stages(extra_wait)?.iter().enumerate().map(|(k, s)| (s.name(), s.binary().to_string(), self.argv(k, s))).collect())
+        let stages = self.stages(extra_wait)?;
+        stages.iter().enumerate().map(|(k, s)| Ok((s.name(), s.binary().to_string(), self.argv(k, s)?))).collect()
     }
 
     /// The full command line of the `k`-th stage: Zenoh flags, robot flags, its own.
-    pub fn argv(&self, k: usize, s: &StageSpec) -> Vec<String> {
-        let mut v = self.stage_zenoh(k).to_cli();
-        v.extend(to_argv(&self.robot));
-        v.extend(s.argv());
-        v
+    pub fn argv(&self, k: usize, s: &StageSpec) -> Result<Vec<String>, StageError> {
+        let mut v = self.stage_zenoh(k).to_cli()?;
+        v.extend(to_argv(&self.robot)?);
+        v.extend(s.argv()?);
+        Ok(v)
     }
 }
 
@@ -321,6 +324,8 @@ enum Instances {
 /// A started graph, as processes or as threads of this process; stopped on drop.
 pub struct Running {
     graph: Graph,
+    /// The graph's stages in start order; a stage's index is its port's offset.
+    stages: Vec<StageSpec>,
     instances: Instances,
     source_done: bool,
 }
@@ -336,8 +341,9 @@ impl Running {
         } else {
             Instances::Processes(Vec::new())
         };
-        let mut r = Running { graph: graph.clone(), instances, source_done: false };
-        for (k, s) in graph.stages(extra_wait)?.iter().enumerate() {
+        let stages = graph.stages(extra_wait)?;
+        let mut r = Running { graph: graph.clone(), stages: stages.clone(), instances, source_done: false };
+        for (k, s) in stages.iter().enumerate() {
             if !skip.contains(&s.binary()) {
                 r.start_one(k, s)?;
             }
@@ -345,9 +351,12 @@ impl Running {
         Ok(r)
     }
 
-    /// Starts one more stage of the graph (its `k` gives its port: the graph's order).
+    /// Starts one more stage of the graph, with its own arguments `s` (its place in the
+    /// graph gives its port).
     pub fn start_stage(&mut self, s: &StageSpec) -> anyhow::Result<()> {
-        let k = self.graph.stages(&[])?.iter().position(|x| x.binary() == s.binary()).unwrap_or(20);
+        let Some(k) = self.stages.iter().position(|x| x.binary() == s.binary()) else {
+            anyhow::bail!("{} is not a stage of this graph", s.name());
+        };
         self.start_one(k, s)
     }
 
@@ -358,7 +367,7 @@ impl Running {
                 if !path.exists() {
                     anyhow::bail!("stage binary {} not found (build the workspace: cargo build --release)", path.display());
                 }
-                let args = self.graph.argv(k, s);
+                let args = self.graph.argv(k, s)?;
                 tracing::debug!("starting {} {}", s.binary(), args.join(" "));
                 let child = Command::new(&path)
                     .args(&args)
@@ -457,14 +466,6 @@ impl Running {
             Instances::Threads { shutdown, .. } => shutdown.cancel(),
         }
     }
-
-    /// The child process of an instance (tests kill and freeze stages by it).
-    pub fn child_mut(&mut self, name: &str) -> Option<&mut Child> {
-        match &mut self.instances {
-            Instances::Processes(c) => c.iter_mut().find(|(n, _)| n == name).map(|(_, c)| c),
-            Instances::Threads { .. } => None,
-        }
-    }
 }
 
 /// The drive bridge stays last (it is the source the watcher tells apart).
@@ -513,7 +514,7 @@ mod tests {
         }
         g.robot.params = Some(concat!(env!("CARGO_MANIFEST_DIR"), "/../core/robots/ur5_ntnu_params.toml").into());
         for s in g.stages(&["wf/x/alive/test/*".into()]).unwrap() {
-            let argv = s.argv();
+            let argv = s.argv().unwrap();
             let back = match &s {
                 StageSpec::DriveBridge(_) => StageSpec::DriveBridge(parse(&argv)),
                 StageSpec::Dynamics(_) => StageSpec::Dynamics(parse(&argv)),
@@ -524,11 +525,11 @@ mod tests {
             };
             assert_eq!(back, s, "{argv:?}");
         }
-        assert_eq!(parse::<RobotArgs>(&to_argv(&g.robot)), g.robot);
+        assert_eq!(parse::<RobotArgs>(&to_argv(&g.robot).unwrap()), g.robot);
         let z = g.stage_zenoh(3);
-        assert_eq!(parse::<ZenohArgs>(&z.to_cli()), z);
+        assert_eq!(parse::<ZenohArgs>(&z.to_cli().unwrap()), z);
         // And the file form.
-        assert_eq!(Graph::parse(&g.to_toml()).unwrap(), g);
+        assert_eq!(Graph::parse(&g.to_toml().unwrap()).unwrap(), g);
     }
 
     #[test]

@@ -317,7 +317,7 @@ async fn main() -> anyhow::Result<()> {
                 g.base_port = p;
             }
             if print {
-                print!("{}", g.to_toml());
+                print!("{}", g.to_toml()?);
                 return Ok(());
             }
             let shutdown = CancellationToken::new();

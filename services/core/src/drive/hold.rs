@@ -115,10 +115,6 @@ impl HoldLogic {
         let command = self.command.take().filter(|_| !hold);
         HoldDecision { hold, command, ack: self.pending_ack.take(), heartbeat_lost_now }
     }
-
-    pub fn stop_ordered(&self) -> bool {
-        self.stop_ordered
-    }
 }
 
 #[cfg(test)]

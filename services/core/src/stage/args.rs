@@ -78,11 +78,19 @@ impl RobotArgs {
 /// whose value differs from `A::default()`, as `--long=value` (so a negative number is
 /// never taken for a flag). Derived from the clap definition and the serde form of the
 /// same struct, so no stage's flags are restated by hand; `stage_args_round_trip` checks
-/// `parse(to_argv(a)) == a` for every stage.
-pub fn to_argv<A: clap::Args + Serialize + Default>(args: &A) -> Vec<String> {
+/// `parse(to_argv(a)) == a` for every stage. The serde form is TOML's, which keeps a NaN
+/// or an infinity (JSON would turn it into null, and the flag would silently vanish): the
+/// child refuses it as the in-process stage does.
+pub fn to_argv<A: clap::Args + Serialize + Default>(args: &A) -> Result<Vec<String>, StageError> {
+    let table = |a: &A| toml::Table::try_from(a).map_err(|e| StageError::invalid(format!("flags to a command line: {e}")));
+    let (value, default) = (table(args)?, table(&A::default())?);
     let cmd = A::augment_args(clap::Command::new("args"));
-    let value = serde_json::to_value(args).unwrap_or_default();
-    let default = serde_json::to_value(A::default()).unwrap_or_default();
+    let scalar = |v: &toml::Value| match v {
+        toml::Value::String(s) => s.clone(),
+        // Rust's shortest form that parses back to the same bits (and `NaN`, `inf`).
+        toml::Value::Float(f) => f.to_string(),
+        other => other.to_string(),
+    };
     let mut argv = Vec::new();
     for arg in cmd.get_arguments() {
         let id = arg.get_id().as_str();
@@ -90,17 +98,12 @@ pub fn to_argv<A: clap::Args + Serialize + Default>(args: &A) -> Vec<String> {
         if default.get(id) == Some(v) {
             continue;
         }
-        let scalar = |v: &serde_json::Value| match v {
-            serde_json::Value::String(s) => s.clone(),
-            other => other.to_string(),
-        };
         match v {
-            serde_json::Value::Null => {}
-            serde_json::Value::Bool(true) if !arg.get_action().takes_values() => argv.push(format!("--{long}")),
-            serde_json::Value::Bool(false) if !arg.get_action().takes_values() => {}
-            serde_json::Value::Array(items) => argv.extend(items.iter().map(|x| format!("--{long}={}", scalar(x)))),
+            toml::Value::Boolean(true) if !arg.get_action().takes_values() => argv.push(format!("--{long}")),
+            toml::Value::Boolean(false) if !arg.get_action().takes_values() => {}
+            toml::Value::Array(items) => argv.extend(items.iter().map(|x| format!("--{long}={}", scalar(x)))),
             other => argv.push(format!("--{long}={}", scalar(other))),
         }
     }
-    argv
+    Ok(argv)
 }
