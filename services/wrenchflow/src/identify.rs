@@ -1,6 +1,7 @@
 //! `wrenchflow identify`: the command around `wrenchflow_offline::identify` (and, with
 //! `--choose-timing`, [`crate::timing`]).
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use wrenchflow_bus::RobotArgs;
@@ -24,6 +25,17 @@ pub struct IdentifyArgs {
     /// Keep these joints' drive gains (1-based, comma-separated) at the robot's values.
     #[arg(long, value_delimiter = ',')]
     pub fix_gains: Vec<usize>,
+    /// A fitted drive gain stays within [K₀ / B, K₀ · B] of the robot's K₀; one that ends
+    /// on a bound is not identifiable from the recordings and is held at K₀ (a warning
+    /// says so, and the params' header records it).
+    #[arg(long, value_name = "B", default_value_t = 2.0)]
+    pub gain_bound: f64,
+    /// A fitted drive gain whose relative 1-σ is above this is not identifiable either and
+    /// is held at the robot's value, like one on a bound. The σ is the larger of the
+    /// noise's (poor excitation) and the spread of the same fit over the recordings (over
+    /// quarters of the data with fewer than three): a wrong rigid-body model shows there.
+    #[arg(long, value_name = "REL", default_value_t = identify::GAIN_MAX_REL_STD)]
+    pub gain_max_std: f64,
     /// Do not fit a payload.
     #[arg(long)]
     pub no_payload: bool,
@@ -82,6 +94,8 @@ impl IdentifyArgs {
     pub fn options(&self, n: usize) -> anyhow::Result<IdentifyOptions> {
         let mut opts = IdentifyOptions {
             filter_hz: self.filter_hz,
+            gain_bound: self.gain_bound,
+            gain_max_rel_std: self.gain_max_std,
             fit_payload: !self.no_payload,
             fit_bodies: self.fit_bodies,
             fit_armature: self.fit_armature,
@@ -156,9 +170,31 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         }
     }
     outln!("{report}");
+    header.push_str(&gains_note(&report, &opts.fixed_gains));
+    // On stderr too: the report may go to a log nobody reads, the fallback changes the result.
+    for g in &report.gain_fallbacks {
+        let _ = writeln!(std::io::stderr(), "warning: {g}");
+    }
     report.params.save_with_header(&args.output, &header).map_err(|e| anyhow::anyhow!(e))?;
     outln!("wrote {}", args.output.display());
     Ok(())
+}
+
+/// The params header's account of the drive gains that were not fitted: held by the user,
+/// or held at the robot's value because the recordings do not identify them.
+fn gains_note(report: &identify::IdentifyReport, user_fixed: &[usize]) -> String {
+    let mut note = String::new();
+    if !user_fixed.is_empty() {
+        let mut j: Vec<usize> = user_fixed.iter().map(|j| j + 1).collect();
+        j.sort();
+        j.dedup();
+        let j: Vec<String> = j.iter().map(|j| j.to_string()).collect();
+        note.push_str(&format!("drive gains of joints {} held at the robot's values (--fix-gains)\n", j.join(",")));
+    }
+    for g in &report.gain_fallbacks {
+        note.push_str(&format!("gain fallback: {g}\n"));
+    }
+    note
 }
 
 /// Per joint, the RMS of the τ_ext the default estimator (`estimate`'s) publishes on the
@@ -187,4 +223,40 @@ pub fn estimator_sigma(robot: &Robot, wire_name: &str, inputs: &[PathBuf], min_s
         }
     }
     Ok(ss.iter().zip(&count).map(|(s, &c)| (c > 0 && *s > 0.0).then(|| (s / c as f64).sqrt())).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: IdentifyArgs,
+    }
+
+    /// `wrenchflow identify` with its defaults on a real UR5 excerpt whose gains are not all
+    /// identifiable (before: an error): it writes params whose header names every gain held
+    /// at the robot's value, and which the params parser loads.
+    #[test]
+    fn defaults_write_params_that_record_the_held_gains() {
+        let input = concat!(env!("CARGO_MANIFEST_DIR"), "/../offline/tests/fixtures/identify/ur5_ntnu_movement_no8_excerpt.csv");
+        let out = std::env::temp_dir().join(format!("wrenchflow_identify_cli_{}.toml", std::process::id()));
+        let cli = Cli::parse_from(["identify", "--robot", "ur5", "--input", input, "-o", out.to_str().unwrap()]);
+        run(&cli.args).unwrap();
+        let text = std::fs::read_to_string(&out).unwrap();
+        let params = identify::Params::load(&out).unwrap();
+        std::fs::remove_file(&out).ok();
+        let robot = cli.args.robot.load().unwrap();
+        let held: Vec<&str> = text.lines().filter(|l| l.starts_with("# gain fallback: ")).collect();
+        assert!(!held.is_empty(), "{text}");
+        for line in held {
+            let j: usize = line.split("joint ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).unwrap();
+            let k0 = robot.config.joints[j - 1].drive_gain;
+            assert_eq!(params.joints[j - 1].drive_gain, k0, "{line}");
+            assert!(line.contains(&format!("nominal {k0} N·m/A")), "{line}");
+        }
+    }
 }

@@ -117,6 +117,8 @@ pub struct Prepared {
     pub file: Vec<usize>,
     /// Rate of the kept samples (the last recording's, after decimation), Hz.
     pub sample_hz: f64,
+    /// Per input (by index): its "current" columns are joint torques (`tau_*`).
+    pub torque: Vec<bool>,
 }
 
 impl Prepared {
@@ -175,6 +177,10 @@ pub fn prepare(
 ) -> Result<(), String> {
     let n = rec.n;
     out.n = n;
+    if out.torque.len() <= file {
+        out.torque.resize(file + 1, false);
+    }
+    out.torque[file] = rec.is_torque;
     if rec.len() < 3 {
         return Ok(());
     }

@@ -24,7 +24,15 @@
 //! residual RMS of the previous pass (the wrist joints' few N·m count as much as the
 //! shoulder's tens), negative friction coefficients are clamped to zero (active set), and
 //! the normal equations are solved by a truncated SVD after column scaling.
+//!
+//! Drive gains are fitted within bounds around the robot's (`gain_bound`, a bounded least
+//! squares in the current form, [`bounded`]). A gain the recordings cannot pin down — its
+//! fit ends on a bound, or its uncertainty (noise, or the spread of the same fit over the
+//! recordings) is above `gain_max_rel_std` — is held at the robot's nominal value while
+//! the rest is refitted, and said so in the report ([`GainFallback`]): a first
+//! identification with the defaults succeeds.
 
+pub mod bounded;
 pub mod consistent;
 pub mod data;
 
@@ -37,6 +45,9 @@ use nalgebra::{DMatrix, DVector};
 pub use crate::model::params::{self, apply, BodyIdent, JointIdent, Params};
 use crate::model::{self, Data, Inertia, Model, Payload, Robot};
 pub use data::{prepare, Prepared, Recording};
+
+/// Default of [`IdentifyOptions::gain_max_rel_std`].
+pub const GAIN_MAX_REL_STD: f64 = 0.05;
 
 /// Standard deviations of the Gaussian prior on each body's inertial parameters (around
 /// the robot's URDF values), used when `fit_bodies` is on.
@@ -63,6 +74,14 @@ pub struct IdentifyOptions {
     pub min_speed: f64,
     /// Joints (0-based) whose drive gain is kept at the robot's value.
     pub fixed_gains: Vec<usize>,
+    /// A fitted drive gain stays within [K₀ / b, K₀ · b] of the robot's K₀ (b > 1).
+    pub gain_bound: f64,
+    /// A fitted gain whose relative 1-σ is above this is not identifiable from the
+    /// recordings: it is held at the robot's value instead (as one ending on a bound is).
+    /// The σ is the larger of the noise's (counted on the independent samples, ≈
+    /// 2·filter_hz per second, not every correlated one) and the spread of the same fit
+    /// over the recordings (over quarters of the data when fewer than three).
+    pub gain_max_rel_std: f64,
     /// Gaussian prior on the fitted gains: std as a fraction of the robot's gain.
     pub gain_prior_rel: Option<f64>,
     pub fit_friction: bool,
@@ -97,6 +116,8 @@ impl Default for IdentifyOptions {
             decimate: 2,
             min_speed: 0.03,
             fixed_gains: Vec::new(),
+            gain_bound: 2.0,
+            gain_max_rel_std: GAIN_MAX_REL_STD,
             gain_prior_rel: None,
             fit_friction: true,
             fit_payload: true,
@@ -134,6 +155,12 @@ impl IdentifyOptions {
         }
         if let Some(r) = self.gain_prior_rel {
             pos("gain_prior_rel", r)?;
+        }
+        if !(self.gain_bound.is_finite() && self.gain_bound > 1.0) {
+            return Err(format!("gain_bound = {}: must be finite and > 1", self.gain_bound));
+        }
+        if self.gain_max_rel_std.is_nan() || self.gain_max_rel_std <= 0.0 {
+            return Err(format!("gain_max_rel_std = {}: must be > 0", self.gain_max_rel_std));
         }
         if let Some(lag) = self.torque_lag_s {
             crate::drive::align::check_lag(lag)?;
@@ -192,7 +219,64 @@ pub struct IdentifyReport {
     /// With `fit_bodies`: per-joint RMS residual (moving rows, N·m) of the unconstrained
     /// linear fit, before the physically consistent refit.
     pub unconstrained_rms: Option<Vec<f64>>,
+    /// Gains the recordings could not identify, held at the robot's value (each also a
+    /// line of `warnings`).
+    pub gain_fallbacks: Vec<GainFallback>,
     pub warnings: Vec<String>,
+}
+
+/// Why a fitted drive gain was not used.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GainFallbackReason {
+    /// The bounded fit ended on a bound of [K₀ / b, K₀ · b].
+    AtBound { lo: f64, hi: f64 },
+    /// Its relative 1-σ is above the limit: poorly excited (the noise's σ on the
+    /// independent samples), or the fits of `blocks` parts of the data (recordings, or
+    /// quarters of fewer) disagree (their spread's σ of the mean).
+    Uncertain { rel_std: f64, limit: f64, blocks: Option<usize> },
+}
+
+/// A drive gain held at the robot's value because the recordings do not identify it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GainFallback {
+    /// 0-based
+    pub joint: usize,
+    pub joint_name: String,
+    /// What the current form gives without bounds (what the data alone say), N·m/A.
+    pub unconstrained: f64,
+    /// The bounded fit's gain, N·m/A.
+    pub bounded: f64,
+    pub reason: GainFallbackReason,
+    /// The gain used instead (the robot's; 1 where the recordings carry torque), N·m/A.
+    pub used: f64,
+    /// The recordings carry joint torque (`tau_*`), not current.
+    pub torque: bool,
+}
+
+impl fmt::Display for GainFallback {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "drive gain of joint {} ({}) not identifiable from these recordings: came out {:.4} N·m/A",
+            self.joint + 1,
+            self.joint_name,
+            self.unconstrained
+        )?;
+        match self.reason {
+            GainFallbackReason::AtBound { lo, hi } => {
+                write!(f, " (bounded fit at its bound {:.4}, bounds [{lo:.4}, {hi:.4}])", self.bounded)?
+            }
+            GainFallbackReason::Uncertain { rel_std, limit, blocks } => {
+                let why = match blocks {
+                    Some(b) => format!("the fits of {b} parts of the data disagree"),
+                    None => "poorly excited".to_string(),
+                };
+                write!(f, " (bounded fit {:.4} ± {:.1} %, above the {:.1} % limit: {why})", self.bounded, 100.0 * rel_std, 100.0 * limit)?
+            }
+        }
+        let what = if self.torque { "the recordings' torque as it is:" } else { "the robot's nominal" };
+        write!(f, "; used {what} {} N·m/A instead, held fixed while the rest was refitted", self.used)
+    }
 }
 
 // ---- parameter layout ---------------------------------------------------------------
@@ -377,12 +461,18 @@ fn fit_torque_form(
             }
             sol = solve(&nm, layout, &free, &w, data_weight);
         }
-        let neg: Vec<usize> = free
+        let mut neg: Vec<usize> = free
             .iter()
             .enumerate()
             .filter(|(f, &c)| matches!(layout.kinds[c], Kind::Fric(..) | Kind::Armature(_)) && sol.x[*f] < 0.0)
             .map(|(_, &c)| c)
             .collect();
+        // A payload of negative mass is none: dropped (mass and first moment), and the rest
+        // refitted without it, so the params are the fit that was evaluated.
+        if let Some((f, _)) = free.iter().enumerate().find(|(f, &c)| layout.kinds[c] == Kind::Payload(0) && sol.x[*f] < 0.0) {
+            clamped.push(format!("payload (its mass came out {:.2e} kg)", sol.x[f]));
+            neg.extend((0..layout.kinds.len()).filter(|&c| matches!(layout.kinds[c], Kind::Payload(_)) && layout.free[c]));
+        }
         if neg.is_empty() {
             return (sol, free, w);
         }
@@ -410,15 +500,63 @@ fn values(layout: &Layout, sol: &Solution, free: &[usize]) -> Vec<f64> {
     value
 }
 
+/// One joint's gain from the current form.
+#[derive(Clone, Copy, Debug)]
+struct GainFit {
+    /// The bounded fit's gain, N·m/A.
+    k: f64,
+    /// Its 1-σ (white-noise assumption), `None` when it sits on a bound.
+    sd: Option<f64>,
+    at_bound: bool,
+    /// The unconstrained fit's gain (a diagnostic).
+    unconstrained: f64,
+    /// Relative 1-σ of the gain from the spread of the same fit on each block of the data
+    /// (each recording, or quarters of fewer than three), and the number of blocks; `None`
+    /// with fewer than three blocks that move the joint.
+    spread: Option<(f64, usize)>,
+}
+
+/// Samples per block of the spread: enough for the six-column fit.
+const MIN_BLOCK_ROWS: usize = 50;
+
+/// Bounded current-form fit of one joint from its normal equations (see [`refine_gains`]).
+fn gain_fit_one(
+    g: &nalgebra::SMatrix<f64, 6, 6>,
+    r: &nalgebra::SVector<f64, 6>,
+    lo: &[f64; 6],
+    hi: &[f64; 6],
+) -> Result<(bounded::BoxSolution, DMatrix<f64>, DVector<f64>), String> {
+    let h = DMatrix::from_fn(6, 6, |a, b| g[(a, b)]);
+    let rj = DVector::from_fn(6, |a, _| r[a]);
+    let sol = bounded::solve_box(&h, &rj, lo, hi)?;
+    Ok((sol, h, rj))
+}
+
 /// Current form per joint: `i_j = T_j / K_j + F_j β'_j (+ a'_j q̈_j)` with `T_j` the rigid
-/// body + payload torque at the current values. Returns (K_j, 1-σ of K_j) per joint.
-fn refine_gains(reg: &mut Regressor, layout: &Layout, value: &[f64], prep: &Prepared, opts: &IdentifyOptions) -> Vec<(f64, f64)> {
+/// body + payload torque at the current values, solved as a bounded least squares:
+/// `1 / K_j` within `[1 / (K₀ b), b / K₀]` (`nominal` = K₀, `bound` = b), friction and
+/// armature ≥ 0. A clamp of the unconstrained solution would leave the friction fitted for
+/// the wrong gain; the bounded solve refits it.
+fn refine_gains(
+    reg: &mut Regressor,
+    layout: &Layout,
+    value: &[f64],
+    prep: &Prepared,
+    opts: &IdentifyOptions,
+    nominal: &[f64],
+) -> Result<Vec<GainFit>, String> {
     let n = prep.n;
-    let np = 6;
-    let mut g = vec![nalgebra::SMatrix::<f64, 6, 6>::zeros(); n];
-    let mut r = vec![nalgebra::SVector::<f64, 6>::zeros(); n];
+    // Blocks for the spread: the recordings, or quarters of the samples when fewer.
+    let files = prep.file.iter().copied().max().map_or(0, |m| m + 1);
+    let (blocks, block_of): (usize, Box<dyn Fn(usize) -> usize>) =
+        if files >= 3 { (files, Box::new(|k| prep.file[k])) } else { (4, Box::new(|k| (4 * k / prep.len().max(1)).min(3))) };
+    let zero_g = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+    let zero_r = nalgebra::SVector::<f64, 6>::zeros();
+    // Per block and joint (block-major); the totals are their sums.
+    let mut g = vec![zero_g; blocks * n];
+    let mut r = vec![zero_r; blocks * n];
     let mut yy = vec![0.0; n];
-    let mut cnt = vec![0usize; n];
+    let mut cnt = vec![0usize; blocks * n];
     // Coefficient of each unit model's torque in T: payload absolute, bodies as deviation.
     let coef: Vec<f64> = reg
         .units
@@ -446,38 +584,60 @@ fn refine_gains(reg: &mut Regressor, layout: &Layout, value: &[f64], prep: &Prep
                 }
             }
         }
+        let b = block_of(k) * n;
         for j in 0..n {
             if qd[j].abs() < opts.min_speed {
                 continue;
             }
             let f = prep.friction_columns(k, j);
             let a = nalgebra::SVector::<f64, 6>::from([reg.tau[j], f[0], f[1], f[2], f[3], if opts.fit_armature { qdd[j] } else { 0.0 }]);
-            g[j] += a * a.transpose();
-            r[j] += a * cur[j];
+            g[b + j] += a * a.transpose();
+            r[b + j] += a * cur[j];
             yy[j] += cur[j] * cur[j];
-            cnt[j] += 1;
+            cnt[b + j] += 1;
         }
     }
+    let inf = f64::INFINITY;
+    // Unused armature column: held at 0.
+    let arm_hi = if opts.fit_armature { inf } else { 0.0 };
     (0..n)
         .map(|j| {
-            let mut h = g[j];
-            // Unused armature column: keep the matrix invertible.
-            for d in 0..np {
-                if h[(d, d)] == 0.0 {
-                    h[(d, d)] = 1.0;
-                }
-            }
-            match h.try_inverse() {
-                Some(hi) => {
-                    let x = hi * r[j];
-                    let ssr = (yy[j] - 2.0 * x.dot(&r[j]) + x.dot(&(g[j] * x))).max(0.0);
-                    let s2 = ssr / (cnt[j].saturating_sub(np)).max(1) as f64;
+            let (a_lo, a_hi) = (1.0 / (nominal[j] * opts.gain_bound), opts.gain_bound / nominal[j]);
+            let lo = [a_lo, 0.0, 0.0, 0.0, 0.0, 0.0];
+            let hi = [a_hi, inf, inf, inf, inf, arm_hi];
+            let gj: nalgebra::SMatrix<f64, 6, 6> = (0..blocks).map(|b| g[b * n + j]).sum();
+            let rj: nalgebra::SVector<f64, 6> = (0..blocks).map(|b| r[b * n + j]).sum();
+            let count: usize = (0..blocks).map(|b| cnt[b * n + j]).sum();
+            let (free_fit, _, _) = gain_fit_one(&gj, &rj, &[-inf, -inf, -inf, -inf, -inf, 0.0], &[inf, inf, inf, inf, inf, arm_hi])?;
+            let (sol, h, rv) = gain_fit_one(&gj, &rj, &lo, &hi)?;
+            let x = &sol.x;
+            let a = x[0];
+            let at_bound = sol.state[0] != bounded::Bound::Free;
+            // 1-σ of 1/K over the free variables (the bound ones are not estimated).
+            let free = sol.free();
+            let sd = (!at_bound)
+                .then(|| {
+                    let hf = DMatrix::from_fn(free.len(), free.len(), |p, q| h[(free[p], free[q])]);
+                    let hi = hf.try_inverse()?;
+                    let ssr = (yy[j] - 2.0 * x.dot(&rv) + x.dot(&(&h * x))).max(0.0);
+                    let s2 = ssr / count.saturating_sub(free.len()).max(1) as f64;
                     let sd_a = (s2 * hi[(0, 0)]).max(0.0).sqrt();
-                    let a = x[0];
-                    (1.0 / a, sd_a / (a * a))
-                }
-                None => (f64::NAN, f64::NAN),
+                    Some(sd_a / (a * a))
+                })
+                .flatten();
+            // The same fit per block: residuals correlated over seconds (a rigid-body model
+            // that is not this arm's) show as gains that differ from block to block.
+            let mut ks = Vec::new();
+            for b in (0..blocks).filter(|&b| cnt[b * n + j] >= MIN_BLOCK_ROWS) {
+                ks.push(1.0 / gain_fit_one(&g[b * n + j], &r[b * n + j], &lo, &hi)?.0.x[0]);
             }
+            let spread = (ks.len() >= 3).then(|| {
+                let m = ks.iter().sum::<f64>() / ks.len() as f64;
+                let var = ks.iter().map(|k| (k - m) * (k - m)).sum::<f64>() / (ks.len() - 1) as f64;
+                // Of the mean over the blocks, relative to the pooled fit.
+                ((var / ks.len() as f64).sqrt() / (1.0 / a), ks.len())
+            });
+            Ok(GainFit { k: 1.0 / a, sd, at_bound, unconstrained: 1.0 / free_fit.x[0], spread })
         })
         .collect()
 }
@@ -671,37 +831,110 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     // so the prior is weighed against the information the data really has.
     let data_weight = if prep.sample_hz > 0.0 { (2.0 * opts.filter_hz / prep.sample_hz).min(1.0) } else { 1.0 };
 
+    // The gain a fit falls back to: the robot's, or 1 where the recordings carry torque.
+    let torque = prep.torque.iter().any(|&t| t);
+    if torque && !prep.torque.iter().all(|&t| t) {
+        return Err("identify: some recordings carry joint torques (tau_*), others motor currents (i_*): one drive gain per joint cannot fit both; identify them apart".into());
+    }
+    let nominal: Vec<f64> = robot.config.joints.iter().map(|jp| if torque { 1.0 } else { jp.drive_gain }).collect();
+    let gain_col = |j: usize| layout.kinds.iter().position(|k| *k == Kind::Gain(j)).expect("every joint has a gain column");
+    let gain_cols: Vec<usize> = (0..n).map(gain_col).collect();
+    // The friction, armature and payload columns as they start: a refit with other gains
+    // starts from them again, the clamps of a pass with other gains do not bind it (a joint
+    // whose gain the first pass got negative would otherwise keep no friction at all).
+    let start: Vec<(usize, bool, f64)> = (0..layout.kinds.len())
+        .filter(|&c| matches!(layout.kinds[c], Kind::Fric(..) | Kind::Armature(_) | Kind::Payload(_)))
+        .map(|c| (c, layout.free[c], layout.value[c]))
+        .collect();
+    let unclamp = |layout: &mut Layout, clamped: &mut Vec<String>| {
+        for &(c, f, v) in &start {
+            layout.free[c] = f;
+            layout.value[c] = v;
+        }
+        clamped.clear();
+    };
     let mut clamped = Vec::new();
     let (mut sol, mut free, mut w) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm_full, &mut clamped);
+    // This pass only seeds the payload (and bodies) for the current form below; a gain it
+    // puts outside its bounds would skew that seed, so such a gain is held at the robot's
+    // for the seed (the current form then decides it like every other).
+    let wild: Vec<(usize, usize)> = free
+        .iter()
+        .enumerate()
+        .filter_map(|(f, &c)| match layout.kinds[c] {
+            Kind::Gain(j) if !(sol.x[f] >= nominal[j] / opts.gain_bound && sol.x[f] <= nominal[j] * opts.gain_bound) => Some((c, j)),
+            _ => None,
+        })
+        .collect();
+    if !wild.is_empty() {
+        for &(c, j) in &wild {
+            layout.free[c] = false;
+            layout.value[c] = nominal[j];
+        }
+        unclamp(&mut layout, &mut clamped);
+        let nm = accumulate(&mut reg, &layout, prep, opts);
+        (sol, free, w) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm, &mut clamped);
+    }
     let mut value = values(&layout, &sol, &free);
     // Gains: in the torque form the noisy current is a regressor, which biases a gain
     // towards zero wherever the friction columns explain most of the current (errors in
     // variables; 10 % on a simulated wrist 3). The current form i = (τ_model + τ_f) / K
     // has the noise on the measured side: alternate it with the torque form.
-    let gain_cols: Vec<usize> = (0..layout.kinds.len()).filter(|&c| matches!(layout.kinds[c], Kind::Gain(_)) && layout.free[c]).collect();
+    let mut gain_joints: Vec<usize> = (0..n).filter(|j| !opts.fixed_gains.contains(j)).collect();
     let mut gain_std_cf = vec![None; n];
-    if !gain_cols.is_empty() {
-        for _ in 0..3 {
-            let refined = refine_gains(&mut reg, &layout, &value, prep, opts);
-            for &c in &gain_cols {
-                if let Kind::Gain(j) = layout.kinds[c] {
-                    let (k, sd) = refined[j];
-                    if !(k.is_finite() && k > 0.0) {
-                        return Err(format!(
-                            "identify: drive gain of joint {} came out {k}: not identifiable from these recordings; fix it (fixed_gains)",
-                            j + 1
-                        ));
-                    }
-                    layout.value[c] = k;
-                    layout.free[c] = false;
-                    gain_std_cf[j] = Some(sd);
+    let mut gain_fallbacks: Vec<GainFallback> = Vec::new();
+    for _ in 0..3 {
+        if gain_joints.is_empty() {
+            break;
+        }
+        let refined = refine_gains(&mut reg, &layout, &value, prep, opts, &nominal).map_err(|e| format!("identify: drive gains: {e}"))?;
+        let mut kept = Vec::new();
+        for &j in &gain_joints {
+            let (c, fit) = (gain_cols[j], refined[j]);
+            // The white-noise σ counts every correlated sample; scale it to the independent
+            // ones. The spread between blocks also counts the model's error; the larger says.
+            let noise = fit.sd.map_or(f64::INFINITY, |sd| sd / fit.k / data_weight.sqrt());
+            let (rel_std, blocks) = match fit.spread {
+                Some((s, b)) if s > noise => (s, Some(b)),
+                _ => (noise, None),
+            };
+            let reason = if fit.at_bound || !(fit.k.is_finite() && fit.k > 0.0) {
+                Some(GainFallbackReason::AtBound { lo: nominal[j] / opts.gain_bound, hi: nominal[j] * opts.gain_bound })
+            } else if !(rel_std <= opts.gain_max_rel_std) {
+                Some(GainFallbackReason::Uncertain { rel_std, limit: opts.gain_max_rel_std, blocks })
+            } else {
+                None
+            };
+            layout.free[c] = false;
+            match reason {
+                None => {
+                    layout.value[c] = fit.k;
+                    gain_std_cf[j] = fit.sd;
+                    kept.push(j);
+                }
+                Some(reason) => {
+                    layout.value[c] = nominal[j];
+                    gain_std_cf[j] = None;
+                    gain_fallbacks.push(GainFallback {
+                        joint: j,
+                        joint_name: robot.model.joint_names.get(j).cloned().unwrap_or_default(),
+                        unconstrained: fit.unconstrained,
+                        bounded: fit.k,
+                        reason,
+                        used: nominal[j],
+                        torque,
+                    });
                 }
             }
-            let nm = accumulate(&mut reg, &layout, prep, opts);
-            (sol, free, w) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm, &mut clamped);
-            value = values(&layout, &sol, &free);
         }
+        gain_joints = kept;
+        unclamp(&mut layout, &mut clamped);
+        let nm = accumulate(&mut reg, &layout, prep, opts);
+        (sol, free, w) = fit_torque_form(&mut reg, &mut layout, prep, opts, data_weight, nm, &mut clamped);
+        value = values(&layout, &sol, &free);
     }
+    gain_fallbacks.sort_by_key(|g| g.joint);
+    warnings.extend(gain_fallbacks.iter().map(|g| g.to_string()));
     clamped.sort();
     clamped.dedup();
     // Physical consistency: the linear fit may give bodies no mass distribution can have
@@ -779,8 +1012,8 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
     }
     if opts.fit_payload {
         let m = payload[0];
-        if m < 0.0 {
-            warnings.push(format!("payload mass came out {m:.3} kg < 0: set to 0 (the model's last bodies are heavier than this arm's?)"));
+        if let Some(c) = clamped.iter().find(|c| c.starts_with("payload")) {
+            warnings.push(format!("{c}: no payload, the rest refitted without one (the model's last bodies are heavier than this arm's?)"));
         }
         let com = if m > 1e-3 { [payload[1] / m, payload[2] / m, payload[3] / m] } else { [0.0; 3] };
         params.payload = Some(Payload { mass: m.max(0.0), com, inertia: [[0.0; 3]; 3] });
@@ -814,6 +1047,7 @@ pub fn identify_prepared(robot: &Robot, prep: &Prepared, names: &[String], opts:
         dropped_directions: sol.dropped,
         clamped,
         unconstrained_rms: unconstrained,
+        gain_fallbacks,
         warnings,
     })
 }
@@ -891,7 +1125,11 @@ impl fmt::Display for IdentifyReport {
         )?;
         for (j, (p, r)) in self.params.joints.iter().zip(&self.joints).enumerate() {
             let fr = &p.friction;
-            let sd = self.gain_std[j].map_or("fixed".to_string(), |s| format!("{s:.4}"));
+            let sd = if self.gain_fallbacks.iter().any(|g| g.joint == j) {
+                "nominal".to_string()
+            } else {
+                self.gain_std[j].map_or("fixed".to_string(), |s| format!("{s:.4}"))
+            };
             writeln!(
                 f,
                 "  {:<3} {:<20} {:>9.4} {:>8} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>7} {:>8.3} {:>7.4} {:>9.3} {:>9.3}",
