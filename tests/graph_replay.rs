@@ -164,7 +164,7 @@ async fn graph_matches_estimate(in_process: bool, all_args: &[PipelineArgs]) -> 
     let mut stop_orders = 0;
     while let Ok(Some(s)) = stops.try_recv() {
         let c = StopCommand::decode(&*s.payload().to_bytes()).unwrap();
-        if c.stop {
+        if c.stop && !wrenchflow_core::safety::is_orderly_end(c.cause()) {
             stop_orders += 1;
         }
     }

@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use wrenchflow_bus::ZenohArgs;
 
+pub mod faults;
 pub mod monitoring;
 
 /// The workspace root (this crate lives in `tests/`).

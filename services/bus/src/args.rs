@@ -34,7 +34,21 @@ pub struct ZenohArgs {
     pub cfg: Vec<String>,
 }
 
+/// The hub of a graph `wrenchflow up` starts on this machine with its defaults: where the
+/// tools look when no endpoint and no config file is given, as Zenoh's own tools look for
+/// a local router.
+pub const LOCAL_HUB_PORT: u16 = 17447;
+
 impl ZenohArgs {
+    /// A tool's session: as given, or — with neither `-e` nor `-c` — also connecting to
+    /// the local graph's hub (`tcp/127.0.0.1:17447`), scouting as before.
+    pub fn or_local_hub(mut self) -> Self {
+        if self.zenoh_config.is_none() && self.connect.is_empty() {
+            self.connect.push(format!("tcp/127.0.0.1:{LOCAL_HUB_PORT}"));
+        }
+        self
+    }
+
     /// Loopback peer on explicit endpoints, no scouting: what tests and `demo` use.
     pub fn loopback(listen: &[String], connect: &[String]) -> Self {
         ZenohArgs {
@@ -81,6 +95,20 @@ impl ZenohArgs {
             set(&mut config, k, v.to_string())?;
         }
         Ok(config)
+    }
+}
+
+/// A command's end: an error is one line on stderr (`error: what: why`) and exit code 1.
+/// Not `main() -> Result`, which prints the error's Debug form — with a stack backtrace
+/// whenever RUST_BACKTRACE is set, for what is a user's error (a missing file, a bad
+/// column); a bug still panics with its backtrace.
+pub fn exit_code(result: anyhow::Result<()>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 

@@ -49,7 +49,12 @@ impl Inbox {
             let name = M::NAME.rsplit('.').next().unwrap_or(M::NAME);
             return refuse(&self.status, Reject::new("malformed", format!("{key}: {name} without header")));
         };
-        match self.seq.check(header.seq) {
+        let restarts = self.seq.restarts();
+        let check = self.seq.check_in_run(header.seq, header.epoch);
+        if self.seq.restarts() > restarts {
+            tracing::info!(key, seq = header.seq, epoch = header.epoch, "the source started a new run: its sequence starts over");
+        }
+        match check {
             SeqCheck::Next => {}
             SeqCheck::Gap(k) => self.status.reject("gap", format!("{key}: {k} samples missing before seq {}", header.seq)),
             SeqCheck::Stale => {

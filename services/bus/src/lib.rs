@@ -10,7 +10,7 @@ pub mod serve;
 pub mod status;
 pub mod swap;
 
-pub use args::{init_tracing, ZenohArgs};
+pub use args::{exit_code, init_tracing, ZenohArgs};
 pub use inbox::{Admitted, Inbox};
 pub use serve::{serve, spawn_thread, Node, Service, StageThread};
 pub use status::{StatusHandle, StatusReporter};
@@ -94,6 +94,53 @@ pub async fn subscribe(
         .with(zenoh::handlers::FifoChannel::new(16384))
         .await
         .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))
+}
+
+/// The keys of the liveliness tokens alive under `keyexpr`, as one query answers them.
+pub async fn alive_tokens(session: &Session, keyexpr: &str, timeout: std::time::Duration) -> anyhow::Result<Vec<String>> {
+    let replies =
+        session.liveliness().get(keyexpr).timeout(timeout).await.map_err(|e| anyhow::anyhow!("liveliness query {keyexpr}: {e}"))?;
+    let mut v = Vec::new();
+    while let Ok(r) = replies.recv_async().await {
+        if let Ok(s) = r.result() {
+            v.push(s.key_expr().to_string());
+        }
+    }
+    v.sort();
+    v.dedup();
+    Ok(v)
+}
+
+/// Refuses to start a [`Stage::UNIQUE`](wrenchflow_core::stage::Stage::UNIQUE) stage
+/// when another instance of it is alive for the same robot, naming that one.
+pub async fn refuse_second_instance(session: &Session, keys: &wrenchflow_core::keys::Keys, stage: &str) -> anyhow::Result<()> {
+    // A session can open before its first link is up (Zenoh's scouting delay): a query
+    // then reaches nobody. Wait for a peer or router first — a stage alone on the network
+    // has nobody to collide with, and starts after the wait.
+    let connected_by = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    // In a peer mesh the others' tokens come over the direct links gossip makes after
+    // the first one: wait until the count of links has settled too.
+    let (mut links, mut steady) = (0, 0);
+    while std::time::Instant::now() < connected_by && steady < 3 {
+        let info = session.info();
+        let n = info.peers_zid().await.count() + info.routers_zid().await.count();
+        steady = if n > 0 && n == links { steady + 1 } else { 0 };
+        links = n;
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    // Two queries a little apart: a link that has just come up may not have brought the
+    // tokens behind it yet.
+    for wait in [std::time::Duration::from_millis(250), std::time::Duration::from_millis(500)] {
+        let running = alive_tokens(session, &keys.alive(stage, "*"), wait).await?;
+        if let Some(other) = running.first() {
+            anyhow::bail!(
+                "another {stage} is already running for robot {} ({other} is alive): a robot has one {stage}; \
+                 stop that one first, or give this graph another --name",
+                keys.robot()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Declares this stage's liveliness token `wf/{robot}/alive/{stage}/{instance}`; the

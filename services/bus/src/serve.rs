@@ -86,6 +86,9 @@ where
 /// Runs a built stage on `session` until it ends or `shutdown`.
 pub async fn serve<S: Service>(session: Session, stage: S, ctx: &StageContext, shutdown: CancellationToken) -> anyhow::Result<()> {
     let keys = ctx.keys();
+    if S::UNIQUE {
+        crate::refuse_second_instance(&session, &keys, S::NAME).await?;
+    }
     let instance = stage.instance().to_string();
     let status = StatusHandle::new(&ctx.name, S::NAME, &instance);
     status.set_detail(stage.detail());
@@ -118,9 +121,13 @@ impl<A: clap::Args> StageCli<A> {
 }
 
 /// The whole `main` of a stage binary.
-pub fn main<S: Service>() -> anyhow::Result<()> {
+pub fn main<S: Service>() -> std::process::ExitCode {
     crate::init_tracing();
     let cli = StageCli::<S::Args>::parse_for::<S>();
+    crate::exit_code(run_main::<S>(cli))
+}
+
+fn run_main<S: Service>(cli: StageCli<S::Args>) -> anyhow::Result<()> {
     let ctx = StageContext::from_args(&cli.robot)?;
     let stage = S::build(&cli.stage, &ctx).map_err(|e| anyhow::anyhow!("{}: {e}", S::NAME))?;
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
@@ -128,7 +135,10 @@ pub fn main<S: Service>() -> anyhow::Result<()> {
         let session = open_session(&cli.zenoh).await?;
         let shutdown = CancellationToken::new();
         crate::cancel_on_signal(shutdown.clone());
-        serve(session, stage, &ctx, shutdown).await
+        let result = serve(session.clone(), stage, &ctx, shutdown).await;
+        // Closed here, in order, rather than torn down with the runtime at exit.
+        let _ = session.close().await;
+        result
     })
 }
 

@@ -53,7 +53,13 @@ struct Inner {
     cost_max_us: f64,
     latency: BTreeMap<String, Ring>,
     detail: String,
+    /// Per cause: when its last log line was written, and the rejects not logged since.
+    logged: BTreeMap<String, (std::time::Instant, u64)>,
 }
+
+/// A cause's rejects are logged at most this often (every one is counted): at 1 kHz a
+/// line per reject would drown the log, and the first line names the cause already.
+const REJECT_LOG_PERIOD: Duration = Duration::from_secs(1);
 
 /// Cheap-to-clone handle the stage's hot loop updates.
 #[derive(Clone)]
@@ -85,11 +91,34 @@ impl StatusHandle {
     /// Counts a rejected input by cause and keeps the message as the last error.
     pub fn reject(&self, cause: &str, message: impl Into<String>) {
         let message = message.into();
-        tracing::warn!(stage = %self.stage, instance = %self.instance, cause, "{message}");
-        self.with(|i| {
+        let now = std::time::Instant::now();
+        let log = self.with(|i| {
             *i.rejects.entry(cause.to_string()).or_default() += 1;
-            i.last_error = message;
+            let log = match i.logged.get_mut(cause) {
+                Some((at, quiet)) if now.duration_since(*at) < REJECT_LOG_PERIOD => {
+                    *quiet += 1;
+                    None
+                }
+                Some((at, quiet)) => {
+                    let q = *quiet;
+                    (*at, *quiet) = (now, 0);
+                    Some(q)
+                }
+                None => {
+                    i.logged.insert(cause.to_string(), (now, 0));
+                    Some(0)
+                }
+            };
+            i.last_error = message.clone();
+            log
         });
+        match log {
+            Some(0) => tracing::warn!(stage = %self.stage, instance = %self.instance, cause, "{message}"),
+            Some(q) => {
+                tracing::warn!(stage = %self.stage, instance = %self.instance, cause, "{message} (and {q} more since the last line)")
+            }
+            None => {}
+        }
     }
     pub fn error(&self, message: impl Into<String>) {
         let message = message.into();

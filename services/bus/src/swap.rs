@@ -73,7 +73,7 @@ pub async fn robots(session: &Session, timeout: Duration) -> Result<Vec<String>,
 pub async fn single_robot(session: &Session, timeout: Duration) -> Result<String, String> {
     let v = robots(session, timeout).await?;
     match v.len() {
-        0 => Err("no robot found: no liveliness token wf/*/alive/** (is a graph running and reachable? give --connect)".into()),
+        0 => Err("no robot found: no liveliness token wf/*/alive/** (is a graph running and reachable? Without -e or -c the tools look for the local hub tcp/127.0.0.1:17447; give --connect)".into()),
         1 => Ok(v[0].clone()),
         _ => Err(format!("several robots are running ({}): give --robot", v.join(", "))),
     }

@@ -46,6 +46,10 @@ impl Keys {
     pub fn safety_stop(&self) -> String {
         self.k("safety/stop")
     }
+    /// The drive bridge's orderly end (`SourceEnd`).
+    pub fn source_end(&self) -> String {
+        self.k("source/end")
+    }
     pub fn safety_ack(&self) -> String {
         self.k("safety/ack")
     }
@@ -137,6 +141,7 @@ pub fn schema_for_key(key: &str) -> Option<&'static str> {
         (_, "safety/state") => "wrenchflow.v1.SafetyState",
         (_, "safety/stop") => "wrenchflow.v1.StopCommand",
         (_, "safety/ack") => "wrenchflow.v1.StopAck",
+        (_, "source/end") => "wrenchflow.v1.SourceEnd",
         (_, "safety/events") => "wrenchflow.v1.SafetyState",
         (_, "cmd/joint") => "wrenchflow.v1.JointCommand",
         ("status", _) => "wrenchflow.v1.Status",
@@ -156,6 +161,7 @@ mod schema_tests {
         assert_eq!(schema_for_key(&k.ext_torque("x")), Some("wrenchflow.v1.ExternalTorque"));
         assert_eq!(schema_for_key(&k.status("dynamics", "main")), Some("wrenchflow.v1.Status"));
         assert_eq!(schema_for_key(&k.swap()), Some("wrenchflow.v1.ActiveEstimator"));
+        assert_eq!(schema_for_key(&k.source_end()), Some("wrenchflow.v1.SourceEnd"));
         assert_eq!(schema_for_key("other/x"), None);
     }
 }

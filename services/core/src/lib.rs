@@ -10,6 +10,7 @@ pub mod drive;
 pub mod dynamics;
 pub mod estimator;
 pub mod filter;
+pub mod fuzz;
 pub mod keys;
 pub mod learn;
 pub mod linalg;

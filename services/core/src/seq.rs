@@ -18,14 +18,36 @@ pub struct SeqTracker {
     gaps: u64,
     missing: u64,
     stale: u64,
+    epoch: Option<u32>,
+    restarts: u64,
 }
 
 impl SeqTracker {
+    /// [`Self::check`] within the source's run (`Header::epoch`): a sample of another run
+    /// that starts over (a restarted drive bridge counts from 1 again) begins a new
+    /// sequence instead of being dropped as old; within one run, as `check`.
+    pub fn check_in_run(&mut self, seq: u64, epoch: u32) -> SeqCheck {
+        let other_run = self.epoch.is_some_and(|e| e != epoch);
+        self.epoch = Some(epoch);
+        if other_run && self.last.is_some_and(|last| seq <= last) {
+            self.last = None;
+            self.restarts += 1;
+        }
+        self.check(seq)
+    }
+    /// How many times a new run started the sequence over.
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+
     pub fn check(&mut self, seq: u64) -> SeqCheck {
         let verdict = match self.last {
             None => SeqCheck::Next,
-            Some(last) if seq == last + 1 => SeqCheck::Next,
-            Some(last) if seq > last + 1 => SeqCheck::Gap(seq - last - 1),
+            // No `last + 1`: a header's seq at u64::MAX (corrupt or hostile) must not overflow.
+            Some(last) if seq > last => match seq - last - 1 {
+                0 => SeqCheck::Next,
+                missing => SeqCheck::Gap(missing),
+            },
             Some(_) => SeqCheck::Stale,
         };
         match verdict {
@@ -54,6 +76,27 @@ impl SeqTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[test]
+    fn a_new_run_starts_the_sequence_over_and_within_a_run_old_is_old() {
+        let mut s = SeqTracker::default();
+        assert_eq!(s.check_in_run(10, 7), SeqCheck::Next);
+        assert_eq!(s.check_in_run(11, 7), SeqCheck::Next);
+        assert_eq!(s.check_in_run(5, 7), SeqCheck::Stale, "same run: old");
+        assert_eq!(s.check_in_run(1, 8), SeqCheck::Next, "a restarted source");
+        assert_eq!((s.restarts(), s.last()), (1, Some(1)));
+        assert_eq!(s.check_in_run(2, 8), SeqCheck::Next);
+        assert_eq!(s.check_in_run(12, 9), SeqCheck::Gap(9), "a wrap that counts on is no restart");
+        assert_eq!(s.restarts(), 1);
+    }
+
+    #[test]
+    fn the_largest_seq_does_not_overflow() {
+        let mut s = SeqTracker::default();
+        assert_eq!(s.check(u64::MAX - 2), SeqCheck::Next);
+        assert_eq!(s.check(u64::MAX), SeqCheck::Gap(1));
+        assert_eq!(s.check(u64::MAX), SeqCheck::Stale);
+        assert_eq!(s.check(0), SeqCheck::Stale);
+    }
     #[test]
     fn detects_gaps_and_duplicates() {
         let mut s = SeqTracker::default();

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use wrenchflow_bus::{decode, subscribe, CancellationToken, Node, Pub, Qos, Service};
 use wrenchflow_core::drive::{DriveSample, DriveSource, HoldLogic, StopChange};
 use wrenchflow_core::keys::stage;
-use wrenchflow_core::msg::{self, Header, JointCommand, SafetyState, StopAck, StopCommand};
+use wrenchflow_core::msg::{self, Header, JointCommand, SafetyState, SourceEnd, StopAck, StopCause, StopCommand};
 use wrenchflow_core::stage::{Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
@@ -90,6 +90,7 @@ impl Stage for DriveBridge {
     const NAME: &'static str = stage::DRIVE_BRIDGE;
     const ABOUT: &'static str = "Publishes joint states from a replay, the simulator or a drive; applies commands; holds on a stop";
     type Args = BridgeArgs;
+    const UNIQUE: bool = true;
 
     fn build(args: &BridgeArgs, ctx: &StageContext) -> Result<Self, StageError> {
         let (config, source) = args.build(ctx.robot(Self::NAME)?, &ctx.name).map_err(StageError::invalid)?;
@@ -130,6 +131,7 @@ async fn bridge(
     let mut js_pub = Pub::declare(session, keys.joint_state(), Qos::Data).await?;
     let mut truth_pub = Pub::declare(session, keys.truth(), Qos::Data).await?;
     let mut ack_pub = Pub::declare(session, keys.safety_ack(), Qos::Safety).await?;
+    let mut end_pub = Pub::declare(session, keys.source_end(), Qos::Safety).await?;
 
     let origin = Instant::now();
     let mono = move || origin.elapsed().as_secs_f64();
@@ -186,6 +188,9 @@ async fn bridge(
                         lock(&hold).on_unreadable_stop();
                     }
                     Ok(c) => match lock(&hold).on_stop(&c) {
+                        StopChange::Stopped if wrenchflow_core::safety::is_orderly_end(c.cause()) => {
+                            tracing::info!(stop_id = c.stop_id, detail = %c.detail, "holding: {}", c.detail)
+                        }
                         StopChange::Stopped => tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered"),
                         StopChange::Reset => tracing::info!(stop_id = c.stop_id, "protective stop reset"),
                         StopChange::Unchanged => {}
@@ -230,7 +235,10 @@ async fn bridge(
     let start_wall = Instant::now();
     let mut t0: Option<f64> = None;
     let mut t_offset = 0.0; // keeps the pacing time increasing across loops
-    let mut epoch: u32 = 0; // +1 per loop: the next stages forget their state at the wrap
+                            // +1 per loop: the next stages forget their state at the wrap. A run of its own from
+                            // the start (the wall clock's ms), so a restarted bridge, counting from seq 1 again, is
+                            // a new run to the stages and not a stream of old samples.
+    let mut epoch: u32 = (now_ns() / 1_000_000) as u32;
     let mut last_rel = 0.0;
 
     loop {
@@ -315,6 +323,17 @@ async fn bridge(
             ack_pub.put(&StopAck { stop_id, holding, time_ns: now_ns() }).await?;
         }
     }
+    // An orderly end: the drive holds, and the monitor is told why the stream stops, so
+    // neither the silence nor the stages leaving after it read as a fault.
+    source.set_hold(true);
+    let (cause, detail) = if shutdown.is_cancelled() {
+        (StopCause::Shutdown, format!("drive bridge shut down after {published} samples"))
+    } else {
+        (StopCause::SourceFinished, format!("{} source finished after {published} samples", source.kind()))
+    };
+    tracing::info!(last_seq = seq, epoch, "{detail}: holding position");
+    let end = SourceEnd { robot: config.robot.clone(), last_seq: seq, epoch, cause: cause as i32, detail, time_ns: now_ns() };
+    end_pub.put(&end).await?;
     // Let the last samples drain to slow subscribers before the session goes.
     tokio::time::sleep(Duration::from_millis(100)).await;
     Ok(DriveBridgeReport { samples: published, last_seq: seq })

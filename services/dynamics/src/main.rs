@@ -1,4 +1,4 @@
 //! The dynamics binary: `wrenchflow_core::stage::DynamicsStage`, whose loop is the bus's `Step` loop.
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     wrenchflow_bus::serve::main::<wrenchflow_core::stage::DynamicsStage>()
 }

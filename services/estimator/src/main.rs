@@ -1,4 +1,4 @@
 //! The estimator binary: `wrenchflow_core::stage::EstimatorStage`, whose loop is the bus's `Step` loop.
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     wrenchflow_bus::serve::main::<wrenchflow_core::stage::EstimatorStage>()
 }

@@ -185,6 +185,7 @@ impl Stage for ForceController {
     const NAME: &'static str = stage::FORCE_CONTROLLER;
     const ABOUT: &'static str =
         "Wrench + SafetyState → JointCommand: hybrid position/force control (PI force law, back-and-forth path, DLS IK)";
+    const UNIQUE: bool = true;
     type Args = ForceControllerArgs;
 
     fn build(args: &ForceControllerArgs, ctx: &StageContext) -> Result<Self, StageError> {

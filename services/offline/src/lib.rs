@@ -6,6 +6,7 @@
 
 pub mod drive;
 pub mod eval;
+pub mod fuzz;
 pub mod identify;
 pub mod learn;
 pub mod model_csv;

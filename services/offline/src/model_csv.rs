@@ -34,14 +34,26 @@ pub enum CsvError {
 pub fn run_model_csv(robot: &Robot, input: &Path, output: &Path) -> Result<usize, CsvError> {
     let in_name = input.display().to_string();
     let out_name = output.display().to_string();
+    let rdr = std::fs::File::open(input).map_err(|e| CsvError::Io { file: in_name.clone(), msg: e.to_string() })?;
+    let create = || std::fs::File::create(output).map_err(|e| CsvError::Io { file: out_name.clone(), msg: format!("cannot create: {e}") });
+    run_model_csv_io(robot, &in_name, rdr, &out_name, create)
+}
+
+/// [`run_model_csv`] from any reader into the writer `output` opens, which it calls only
+/// once the input's header is good (a bad input leaves an existing output alone); the
+/// names stand for them in errors.
+pub fn run_model_csv_io<R: std::io::Read, W: std::io::Write>(
+    robot: &Robot,
+    in_name: &str,
+    input: R,
+    out_name: &str,
+    output: impl FnOnce() -> Result<W, CsvError>,
+) -> Result<usize, CsvError> {
+    let (in_name, out_name) = (in_name.to_string(), out_name.to_string());
     let model = &robot.model;
     let n = model.nv;
 
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .trim(csv::Trim::All)
-        .from_path(input)
-        .map_err(|e| CsvError::Io { file: in_name.clone(), msg: e.to_string() })?;
+    let mut rdr = csv::ReaderBuilder::new().has_headers(true).trim(csv::Trim::All).from_reader(input);
     let headers = rdr.headers().map_err(|e| CsvError::Io { file: in_name.clone(), msg: e.to_string() })?.clone();
     // Column index of q_i, qd_i, qdd_i (family k, joint i) → cols[k * n + i].
     let mut cols = Vec::with_capacity(3 * n);
@@ -59,8 +71,7 @@ pub fn run_model_csv(robot: &Robot, input: &Path, output: &Path) -> Result<usize
         }
     }
 
-    let file = std::fs::File::create(output).map_err(|e| CsvError::Io { file: out_name.clone(), msg: format!("cannot create: {e}") })?;
-    let mut w = std::io::BufWriter::new(file);
+    let mut w = std::io::BufWriter::new(output()?);
     let wr_err = |e: std::io::Error| CsvError::Io { file: out_name.clone(), msg: format!("cannot write: {e}") };
     w.write_all(header_line(n).as_bytes()).map_err(wr_err)?;
 

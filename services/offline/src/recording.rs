@@ -413,6 +413,10 @@ struct Decls {
     channels: BTreeMap<u16, ChannelInfo>,
 }
 
+/// Largest uncompressed chunk a recording may declare (the recorder closes its chunks at
+/// `chunk_size_bytes`, 1 MiB by default).
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
 /// As [`read_messages`], from bytes in memory; `name` is used in messages.
 pub fn read_messages_from_slice(name: &str, bytes: &[u8]) -> Result<(Vec<RecordedMessage>, ReadReport), RecordingError> {
     if bytes.len() < mcap::MAGIC.len() || &bytes[..mcap::MAGIC.len()] != mcap::MAGIC {
@@ -449,7 +453,11 @@ pub fn read_messages_from_slice(name: &str, bytes: &[u8]) -> Result<(Vec<Recorde
             break;
         }
         let body = &rest[9..9 + len as usize];
-        let record = match mcap::parse_record(opcode, body) {
+        if !USED_OPCODES.contains(&opcode) {
+            pos += 9 + len as usize;
+            continue;
+        }
+        let record = match parse_record(opcode, body) {
             Ok(r) => r,
             Err(e) => {
                 report.truncated = true;
@@ -464,9 +472,16 @@ pub fn read_messages_from_slice(name: &str, bytes: &[u8]) -> Result<(Vec<Recorde
                 let mut batch = Vec::new();
                 let mut chunk_decls = Vec::new();
                 let result = (|| -> Result<(), String> {
-                    let reader = mcap::read::ChunkReader::new(header, &data[..]).map_err(|e| e.to_string())?;
-                    for r in reader {
-                        match r.map_err(|e| e.to_string())? {
+                    // The declared size bounds every record inside (chunk_records): check it first.
+                    let declared = header.uncompressed_size;
+                    if header.compression.is_empty() && declared != data.len() as u64 {
+                        return Err(format!("uncompressed, it declares {declared} bytes and holds {}", data.len()));
+                    }
+                    if declared > MAX_CHUNK_BYTES {
+                        return Err(format!("it declares {declared} bytes uncompressed, at most {MAX_CHUNK_BYTES}"));
+                    }
+                    for r in chunk_records(&rest[..9 + len as usize], declared)? {
+                        match r {
                             Record::Message { header, data } => batch.push((header, data.into_owned())),
                             r @ (Record::Schema { .. } | Record::Channel(_)) => chunk_decls.push(r),
                             _ => {}
@@ -509,6 +524,103 @@ pub fn read_messages_from_slice(name: &str, bytes: &[u8]) -> Result<(Vec<Recorde
     report.messages = out.len();
     report.channels = decls.channels.into_values().collect();
     Ok((out, report))
+}
+
+/// The records the reader uses: schema, channel, message, chunk, data end. The others carry
+/// nothing it needs and are not parsed (a header's or metadata's strings are allocated at
+/// their declared length, below).
+const USED_OPCODES: [u8; 5] = [0x03, 0x04, 0x05, 0x06, 0x0f];
+
+/// `mcap::parse_record` after checking that every length-prefixed field fits in the body:
+/// mcap (through binrw) allocates a string's declared length before reading it, so one
+/// flipped byte of a 40-byte record would ask for 4 GiB.
+fn parse_record(opcode: u8, body: &[u8]) -> Result<Record<'_>, String> {
+    struct Fields<'a> {
+        body: &'a [u8],
+        at: usize,
+    }
+    impl Fields<'_> {
+        fn skip(&mut self, n: u64, what: &str) -> Result<(), String> {
+            let left = (self.body.len() - self.at) as u64;
+            if n > left {
+                return Err(format!("{what} declares {n} bytes, {left} left in the record"));
+            }
+            self.at += n as usize;
+            Ok(())
+        }
+        fn int(&mut self, bytes: usize, what: &str) -> Result<u64, String> {
+            let start = self.at;
+            self.skip(bytes as u64, what)?;
+            Ok(self.body[start..self.at].iter().rev().fold(0, |v, &b| (v << 8) | b as u64))
+        }
+        fn prefixed(&mut self, what: &str) -> Result<(), String> {
+            let n = self.int(4, what)?;
+            self.skip(n, what)
+        }
+    }
+    let mut f = Fields { body, at: 0 };
+    let layout = match opcode {
+        // Schema: id, name, encoding, data.
+        0x03 => f
+            .skip(2, "schema id")
+            .and_then(|_| f.prefixed("schema name"))
+            .and_then(|_| f.prefixed("schema encoding"))
+            .and_then(|_| f.prefixed("schema data")),
+        // Channel: id, schema id, topic, message encoding, metadata (a map of strings).
+        0x04 => (|| {
+            f.skip(4, "channel ids")?;
+            f.prefixed("channel topic")?;
+            f.prefixed("channel message encoding")?;
+            let map = f.int(4, "channel metadata")?;
+            let start = f.at;
+            f.skip(map, "channel metadata")?;
+            let mut m = Fields { body: &body[..f.at], at: start };
+            while m.at < m.body.len() {
+                m.prefixed("channel metadata key")?;
+                m.prefixed("channel metadata value")?;
+            }
+            Ok(())
+        })(),
+        // Chunk: start, end, uncompressed size, CRC, compression, records.
+        0x06 => f.skip(28, "chunk header").and_then(|_| f.prefixed("chunk compression")).and_then(|_| {
+            let n = f.int(8, "chunk records")?;
+            f.skip(n, "chunk records")
+        }),
+        _ => Ok(()),
+    };
+    layout.and_then(|_| mcap::parse_record(opcode, body).map_err(|e| e.to_string()))
+}
+
+/// The records inside one chunk; `chunk` is the whole top-level record (opcode, length,
+/// body). mcap's `ChunkReader` sizes its buffer from each inner record's length field
+/// unchecked (a flipped byte asks for exabytes): here a record may not be longer than the
+/// chunk's declared uncompressed size.
+fn chunk_records(chunk: &[u8], uncompressed_size: u64) -> Result<Vec<Record<'static>>, String> {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let limit = usize::try_from(uncompressed_size).unwrap_or(usize::MAX);
+    let options = LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(limit);
+    let mut reader = LinearReader::new_with_options(options);
+    let mut rest = chunk;
+    let mut out = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| e.to_string())? {
+            LinearReadEvent::ReadRequest(need) => {
+                let k = need.min(rest.len());
+                reader.insert(k).copy_from_slice(&rest[..k]);
+                reader.notify_read(k);
+                rest = &rest[k..];
+            }
+            LinearReadEvent::Record { data, opcode } if USED_OPCODES.contains(&opcode) => {
+                out.push(parse_record(opcode, data)?.into_owned())
+            }
+            LinearReadEvent::Record { .. } => {}
+        }
+    }
+    Ok(out)
 }
 
 fn declare(decls: &mut Decls, record: Record<'_>) {

@@ -10,6 +10,9 @@
 //! - `safety/events`: a SafetyState whose `last_event` is the new event (stop, refused
 //!   reset, reset), the schema the recorder expects on that key;
 //! - `safety/reset`: queryable, payload = the operator's reason.
+//!
+//! An orderly end — the drive bridge's `source/end`, or this monitor's own shutdown —
+//! latches a stop with that cause, logged at info: what follows is not a fault.
 
 use std::time::{Duration, Instant};
 
@@ -17,9 +20,10 @@ use serde::{Deserialize, Serialize};
 use wrenchflow_bus::{decode, serve, subscribe, text, CancellationToken, Node, Pub, Qos, RobotArgs, Service, StatusHandle};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::model::Robot;
-use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, Header, SafetyEvent, StopAck, StopCause, Wrench};
+use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, Header, SafetyEvent, SourceEnd, StopAck, StopCause, Wrench};
 use wrenchflow_core::safety::{
-    body_regions, cause_name, default_required_stages, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome, SafetyMonitor,
+    body_regions, cause_name, default_required_stages, is_orderly_end, CollisionRule, JointTorqueRule, MonitorConfig, Now, ResetOutcome,
+    SafetyMonitor,
 };
 use wrenchflow_core::stage::{to_argv, Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
@@ -241,6 +245,9 @@ impl Outputs {
         let name = cause_name(cause);
         match cause {
             StopCause::Reset => tracing::info!(cause = name, stop_id = ev.stop_id, seq = ev.seq, time_ns = ev.time_ns, "{}", ev.detail),
+            c if is_orderly_end(c) => {
+                tracing::info!(cause = name, stop_id = ev.stop_id, seq = ev.seq, time_ns = ev.time_ns, "holding: {}", ev.detail)
+            }
             StopCause::ResetRefused => tracing::warn!(
                 cause = name,
                 stop_id = ev.stop_id,
@@ -316,6 +323,7 @@ pub struct SafetyMonitorStage {
 impl Stage for SafetyMonitorStage {
     const NAME: &'static str = stage::SAFETY_MONITOR;
     const ABOUT: &'static str = "Wrench, joint torques and stage liveliness → latched protective stop (|F| > 35 N for 10 ms by default)";
+    const UNIQUE: bool = true;
     type Args = SafetyArgs;
 
     fn build(args: &SafetyArgs, ctx: &StageContext) -> Result<Self, StageError> {
@@ -373,6 +381,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
     let wrench_sub = subscribe(session, keys.wrench()).await?;
     let ext_sub = subscribe(session, keys.ext_torque_all()).await?;
     let ack_sub = subscribe(session, keys.safety_ack()).await?;
+    let end_sub = subscribe(session, keys.source_end()).await?;
     // The wrench mapper's swaps, fail-overs and losses of the active estimator.
     let active_sub = subscribe(session, keys.swap()).await?;
     // History: stages that were up before the monitor are reported at once.
@@ -400,7 +409,14 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
         // not wait behind a 1 kHz data stream.
         tokio::select! {
             biased;
-            _ = shutdown.cancelled() => break,
+            _ = shutdown.cancelled() => {
+                // The last word to the drive: hold, and the silence that follows is ours.
+                let ev = mon.on_shutdown(clock());
+                out.event(&mon, ev).await?;
+                let h = out.own_header(&mon);
+                out.state(&mon, h).await?;
+                break;
+            }
             _ = tick.tick() => {
                 if let Some(ev) = mon.tick(clock()) {
                     out.event(&mon, ev).await?;
@@ -437,6 +453,16 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
                             out.event(&mon, ev).await?;
                         }
                     }
+                }
+            }
+            s = end_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<SourceEnd>(s.key_expr().as_str(), &s.payload().to_bytes()) {
+                    Err(e) => status.reject("malformed", e),
+                    Ok(end) => match mon.on_source_end(&end, clock()) {
+                        Some(ev) => out.event(&mon, ev).await?,
+                        None => tracing::info!(last_seq = end.last_seq, "the source ended ({}); a stop is latched already", end.detail),
+                    },
                 }
             }
             s = ack_sub.recv_async() => {

@@ -1,4 +1,4 @@
 //! The safety-monitor binary: `wrenchflow_safety_monitor::SafetyMonitorStage` served on Zenoh.
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     wrenchflow_bus::serve::main::<wrenchflow_safety_monitor::SafetyMonitorStage>()
 }

@@ -267,6 +267,7 @@ impl Stage for WrenchMapper {
     const NAME: &'static str = stage::WRENCH_MAPPER;
     const ABOUT: &'static str = "τ_ext → wrench at the tool (damped least squares or MAP); active on wrench, shadows on wrench/{id}";
     type Args = MapperArgs;
+    const UNIQUE: bool = true;
 
     fn build(args: &MapperArgs, ctx: &StageContext) -> Result<Self, StageError> {
         Ok(WrenchMapper { config: args.config(ctx)? })

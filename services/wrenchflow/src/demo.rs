@@ -277,6 +277,8 @@ pub async fn demo(opts: &DemoOptions) -> anyhow::Result<bool> {
         .states
         .iter()
         .filter(|s| s.mode == SafetyMode::ProtectiveStop as i32 && s.stop_id > stops_before_contact)
+        // The source's own end (or a shutdown) holds the arm too, and is no false stop.
+        .filter(|s| !s.last_event.as_ref().is_some_and(|e| wrenchflow_core::safety::is_orderly_end(e.cause())))
         .map(|s| s.stop_id)
         .collect::<std::collections::BTreeSet<_>>()
         .len();

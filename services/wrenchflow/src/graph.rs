@@ -62,7 +62,7 @@ fn flags<A: clap::Args>() -> clap::Command {
 }
 
 fn default_port() -> u16 {
-    17447
+    wrenchflow_bus::args::LOCAL_HUB_PORT
 }
 
 fn default_estimators() -> Vec<EstimatorStageArgs> {
@@ -368,6 +368,8 @@ pub struct Running {
     stages: Vec<StageSpec>,
     instances: Instances,
     source_done: bool,
+    /// Ended instances not yet reported: (name, success, detail).
+    ended: Vec<(String, bool, String)>,
 }
 
 impl Running {
@@ -382,7 +384,7 @@ impl Running {
             Instances::Processes(Vec::new())
         };
         let stages = graph.stages(extra_wait)?;
-        let mut r = Running { graph: graph.clone(), stages: stages.clone(), instances, source_done: false };
+        let mut r = Running { graph: graph.clone(), stages: stages.clone(), instances, source_done: false, ended: Vec::new() };
         for (k, s) in stages.iter().enumerate() {
             if !skip.contains(&s.binary()) {
                 r.start_one(k, s)?;
@@ -409,11 +411,10 @@ impl Running {
                 }
                 let args = self.graph.argv(k, s)?;
                 tracing::debug!("starting {} {}", s.binary(), args.join(" "));
-                let child = Command::new(&path)
-                    .args(&args)
-                    .stdin(Stdio::null())
-                    .spawn()
-                    .map_err(|e| anyhow::anyhow!("starting {}: {e}", path.display()))?;
+                let mut cmd = Command::new(&path);
+                cmd.args(&args).stdin(Stdio::null());
+                end_with_the_launcher(&mut cmd);
+                let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", path.display()))?;
                 let at = if matches!(s, StageSpec::DriveBridge(_)) { children.len() } else { source_index(children) };
                 children.insert(at, (s.name(), child));
             }
@@ -424,6 +425,22 @@ impl Running {
             }
         }
         Ok(())
+    }
+
+    /// The shell command that starts stage instance `name` again with its graph
+    /// arguments, so that it rejoins the running graph.
+    pub fn command_line(&self, name: &str) -> Option<String> {
+        let (k, s) = self.stages.iter().enumerate().find(|(_, s)| s.name() == name)?;
+        let argv = self.graph.argv(k, s).ok()?;
+        let quote = |a: &str| {
+            if !a.is_empty() && a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./:=,@%+".contains(c)) {
+                a.to_string()
+            } else {
+                format!("'{}'", a.replace('\'', r"'\''"))
+            }
+        };
+        let path = bin_dir().join(s.binary());
+        Some(std::iter::once(quote(&path.display().to_string())).chain(argv.iter().map(|a| quote(a))).collect::<Vec<_>>().join(" "))
     }
 
     /// (instance, pid) of every process; empty for an in-process graph.
@@ -450,10 +467,16 @@ impl Running {
     pub fn poll(&mut self) -> Health {
         let source = DriveBridge::NAME;
         let ended: Vec<(String, bool, String)> = match &mut self.instances {
-            Instances::Processes(children) => children
-                .iter_mut()
-                .filter_map(|(n, c)| c.try_wait().ok().flatten().map(|s: ExitStatus| (n.clone(), s.success(), s.to_string())))
-                .collect(),
+            Instances::Processes(children) => {
+                // An ended process is reaped and reported once; the rest keep running.
+                let mut ended = Vec::new();
+                while let Some(k) = children.iter_mut().position(|(_, c)| c.try_wait().ok().flatten().is_some()) {
+                    let (name, mut c) = children.remove(k);
+                    let s: Option<ExitStatus> = c.try_wait().ok().flatten();
+                    ended.push((name, s.is_some_and(|s| s.success()), s.map(|s| s.to_string()).unwrap_or_default()));
+                }
+                ended
+            }
             Instances::Threads { threads, .. } => {
                 // A finished thread is joined for its result (and so reported once).
                 let mut ended = Vec::new();
@@ -469,35 +492,44 @@ impl Running {
                 ended
             }
         };
-        if let Some((stage, _, detail)) = ended.iter().find(|(n, _, _)| !n.starts_with(source)) {
-            return Health::Crashed { stage: stage.clone(), detail: detail.clone() };
+        // Several may end between two polls: each is reported by a poll of its own.
+        self.ended.extend(ended);
+        if let Some(k) = self.ended.iter().position(|(n, _, _)| !n.starts_with(source)) {
+            let (stage, _, detail) = self.ended.remove(k);
+            return Health::Crashed { stage, detail };
         }
-        match ended.into_iter().find(|(n, _, _)| n.starts_with(source)) {
-            Some((_, ok, detail)) if !self.source_done => {
+        match self.ended.iter().position(|(n, _, _)| n.starts_with(source)) {
+            Some(k) => {
+                let (_, ok, detail) = self.ended.remove(k);
+                if self.source_done {
+                    return Health::Up;
+                }
                 self.source_done = true;
                 Health::SourceFinished { ok, detail }
             }
-            _ => Health::Up,
+            None => Health::Up,
         }
     }
 
-    /// Stops every stage: SIGTERM, a little wait, then SIGKILL for processes; the shared
-    /// cancellation for threads.
+    /// Stops every stage: for processes SIGTERM, a little wait, then SIGKILL, one at a
+    /// time from the source down the graph — the bridge ends its stream (the monitor
+    /// latches an orderly stop), then each consumer goes before what feeds it, so no stage
+    /// sees another leave as a fault. The shared cancellation for threads.
     pub fn shutdown(&mut self) {
         match &mut self.instances {
             Instances::Processes(children) => {
+                let order = self.stages.iter().rev().map(|s| s.name()).collect::<Vec<_>>();
+                children.sort_by_key(|(n, _)| order.iter().position(|o| o == n).unwrap_or(order.len()));
                 for (_, c) in children.iter_mut() {
                     if let Ok(None) = c.try_wait() {
                         let _ = Command::new("kill").args(["-TERM", &c.id().to_string()]).stderr(Stdio::null()).status();
                     }
-                }
-                let deadline = std::time::Instant::now() + Duration::from_secs(3);
-                for (_, c) in children.iter_mut() {
+                    let deadline = std::time::Instant::now() + Duration::from_millis(1500);
                     while std::time::Instant::now() < deadline {
                         if let Ok(Some(_)) = c.try_wait() {
                             break;
                         }
-                        std::thread::sleep(Duration::from_millis(20));
+                        std::thread::sleep(Duration::from_millis(10));
                     }
                     let _ = c.kill();
                     let _ = c.wait();
@@ -507,6 +539,31 @@ impl Running {
         }
     }
 }
+
+/// A stage started by the launcher gets SIGTERM when the launcher dies, however it dies:
+/// an orphan would go on publishing, and rejoin (or, unique, block) the next graph on the
+/// same ports. SIGTERM, so the drive bridge still ends its stream in order.
+#[cfg(target_os = "linux")]
+fn end_with_the_launcher(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: the closure runs in the forked child before exec and only makes two
+    // async-signal-safe calls (prctl, getppid).
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher may have died between fork and prctl.
+            if libc::getppid() == 1 {
+                return Err(std::io::Error::other("the launcher exited while starting the stage"));
+            }
+            Ok(())
+        });
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn end_with_the_launcher(_: &mut Command) {}
 
 /// The drive bridge stays last (it is the source the watcher tells apart).
 fn source_index<T>(v: &[(String, T)]) -> usize {

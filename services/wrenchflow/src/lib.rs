@@ -14,6 +14,7 @@ pub mod graph;
 pub mod identify;
 pub mod record;
 pub mod run;
+pub mod soak;
 pub mod timing;
 pub mod train;
 pub mod train_gbt;

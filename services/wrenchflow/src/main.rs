@@ -123,7 +123,11 @@ enum Command {
     },
     /// The step cost of every stage of a graph on a recording (no bus): dynamics, each
     /// estimator, the wrench mapping, the safety rules; and the load at the graph's rate.
+    /// `bench soak`: the graph as processes with the recorder for minutes (losses, memory, rate).
+    #[command(args_conflicts_with_subcommands = true)]
     Bench {
+        #[command(subcommand)]
+        command: Option<BenchCommand>,
         /// The graph file (robot, stages and their flags).
         #[arg(long, value_name = "FILE", default_value = "graphs/deploy.toml")]
         graph: PathBuf,
@@ -269,6 +273,15 @@ enum Command {
 }
 
 #[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// The graph as processes, the simulator at --rate, `wrenchflow record` on everything,
+    /// for --minutes: no joint state lost, the active wrench's holes explained by the
+    /// stages' counters, every process's resident memory flat (growth after the first
+    /// minute), the rate held, no protective stop; a table, exit code 1 when a bar is missed.
+    Soak(wrenchflow::soak::SoakArgs),
+}
+
+#[derive(Subcommand, Debug)]
 enum CertsCommand {
     /// A new CA in DIR and every identity: drive-bridge, dynamics, estimator, wrench-mapper,
     /// safety-monitor, force-controller, hub, operator, monitor.
@@ -327,9 +340,12 @@ enum SafetyCommand {
 }
 
 #[tokio::main]
-async fn main() -> anyhow::Result<()> {
+async fn main() -> std::process::ExitCode {
     init_tracing();
-    let cli = Cli::parse();
+    wrenchflow_bus::exit_code(run(Cli::parse()).await)
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Model { robot, input, output } => {
             let robot = robot.load()?;
@@ -407,7 +423,16 @@ async fn main() -> anyhow::Result<()> {
             cancel_on_signal(shutdown.clone());
             wrenchflow::up::up(&g, in_process, shutdown).await?;
         }
-        Command::Bench { graph, input, passes } => {
+        Command::Bench { command: Some(BenchCommand::Soak(args)), .. } => {
+            let shutdown = CancellationToken::new();
+            cancel_on_signal(shutdown.clone());
+            let report = wrenchflow::soak::soak(&args, shutdown).await?;
+            outln!("{report}");
+            if !report.passed() {
+                std::process::exit(1);
+            }
+        }
+        Command::Bench { command: None, graph, input, passes } => {
             let g = wrenchflow::graph::Graph::load(&graph)?;
             let input = match input.or_else(|| g.drive_bridge.replay.clone()) {
                 Some(p) => p,
@@ -489,7 +514,7 @@ async fn main() -> anyhow::Result<()> {
             outln!("wrote {}", output.display());
         }
         Command::Safety { command: SafetyCommand::Reset { zenoh, name, reason } } => {
-            let session = open_session(&zenoh).await?;
+            let session = open_session(&zenoh.or_local_hub()).await?;
             let robot_name = match name {
                 Some(n) => n,
                 None => wrenchflow_bus::swap::single_robot(&session, Duration::from_secs(3)).await.map_err(|e| anyhow::anyhow!(e))?,
@@ -501,7 +526,7 @@ async fn main() -> anyhow::Result<()> {
             if !(timeout.is_finite() && timeout > 0.0) {
                 anyhow::bail!("--timeout must be a positive number of seconds, got {timeout}");
             }
-            let session = open_session(&zenoh).await?;
+            let session = open_session(&zenoh.or_local_hub()).await?;
             let t = Duration::from_secs_f64(timeout);
             let robot = match robot {
                 Some(r) => r,
@@ -516,7 +541,7 @@ async fn main() -> anyhow::Result<()> {
             }
         }
         Command::Monitor { zenoh, robot, json, count, duration, refresh_ms } => {
-            let session = open_session(&zenoh).await?;
+            let session = open_session(&zenoh.or_local_hub()).await?;
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
             let opts = wrenchflow_observe::monitor::MonitorOptions {
@@ -529,7 +554,7 @@ async fn main() -> anyhow::Result<()> {
             wrenchflow_observe::monitor::monitor(session, opts, shutdown).await?;
         }
         Command::Dashboard { zenoh, listen_http, robot, swap_timeout_ms } => {
-            let session = open_session(&zenoh.into_zenoh_args()).await?;
+            let session = open_session(&zenoh.into_zenoh_args().or_local_hub()).await?;
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
             let opts = wrenchflow_observe::dashboard::DashboardOptions {
@@ -540,7 +565,7 @@ async fn main() -> anyhow::Result<()> {
             wrenchflow_observe::dashboard::dashboard(session, opts, shutdown).await?;
         }
         Command::Record { zenoh, robot, output, flush_ms, duration, keys } => {
-            let session = open_session(&zenoh).await?;
+            let session = open_session(&zenoh.or_local_hub()).await?;
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
             let config = wrenchflow::record::RecordConfig {

@@ -10,6 +10,7 @@ use wrenchflow_force_controller::ForceControllerArgs;
 
 use crate::estimate::open_replay;
 use crate::graph::{Graph, Health, Running};
+use wrenchflow_core::stage::Stage as _;
 
 /// `up`'s shorthand flags: they build the same `Graph` a graph file describes.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -22,7 +23,7 @@ pub struct UpArgs {
     /// Recording to replay.
     #[arg(long)]
     pub replay: Option<PathBuf>,
-    /// Replay in a loop.
+    /// Start the source again at its end (a replay or the simulator), in a loop.
     #[arg(long = "loop")]
     pub looping: bool,
     /// Estimator instances, ALGO[:ID] (repeatable) [default: momentum].
@@ -91,7 +92,7 @@ impl UpArgs {
                         anyhow::bail!("--rate {given} disagrees with scenario {s}, which publishes every {} s ({r} Hz)", sc.period_s);
                     }
                 }
-                (BridgeArgs { sim: Some(s), ..Default::default() }, r)
+                (BridgeArgs { sim: Some(s), looping: self.looping, ..Default::default() }, r)
             }
         };
         let mut g = Graph::new(robot_args, bridge);
@@ -144,8 +145,23 @@ pub async fn up(graph: &Graph, in_process: bool, shutdown: CancellationToken) ->
             _ = tokio::time::sleep(Duration::from_millis(200)) => {}
         }
         match running.poll() {
-            Health::Crashed { stage, detail } => anyhow::bail!("stage {stage} exited: {detail}"),
-            Health::SourceFinished { detail, .. } => outln!("source finished ({detail}); the graph stays up until Ctrl-C"),
+            // The graph stays up: the safety monitor holds the arm for a lost required
+            // stage, a lost shadow is only one estimator fewer; what is left can be
+            // inspected, and the stage rejoins when started again.
+            Health::Crashed { stage, detail } => {
+                tracing::error!("stage {stage} exited ({detail}); the graph stays up (a required stage's loss stops the arm)");
+                if let Some(cmd) = running.command_line(&stage) {
+                    outln!("stage {stage} exited ({detail}); to start it again, run:\n  {cmd}");
+                }
+            }
+            Health::SourceFinished { ok: true, detail } => outln!("source finished ({detail}); the graph stays up until Ctrl-C"),
+            Health::SourceFinished { ok: false, detail } => {
+                let stage = format!("{}/{}", wrenchflow_drive_bridge::DriveBridge::NAME, graph.drive_bridge.id);
+                tracing::error!("the drive bridge exited ({detail}); the graph stays up, the arm held");
+                if let Some(cmd) = running.command_line(&stage) {
+                    outln!("stage {stage} exited ({detail}); to start it again, run:\n  {cmd}");
+                }
+            }
             Health::Up => {}
         }
     }

@@ -5,7 +5,7 @@
 //! which acknowledgement the monitor is owed, are decided here too, so the bridge's
 //! loop only carries out the decision. Time is any monotonic clock, in seconds.
 
-use crate::msg::{SafetyMode, SafetyState, StopCommand};
+use crate::msg::{SafetyMode, SafetyState, StopCause, StopCommand};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct HoldLogic {
@@ -22,6 +22,8 @@ pub struct HoldLogic {
     pending_ack: Option<u64>,
     last_heartbeat_s: Option<f64>,
     heartbeat_lost: bool,
+    /// The monitor said it was shutting down: its silence is expected, not a fault.
+    monitor_left: bool,
 }
 
 /// What the bridge does before its next source step.
@@ -57,6 +59,7 @@ impl HoldLogic {
             pending_ack: None,
             last_heartbeat_s: None,
             heartbeat_lost: false,
+            monitor_left: false,
         }
     }
 
@@ -95,6 +98,8 @@ impl HoldLogic {
     pub fn on_safety_state(&mut self, state: Option<&SafetyState>, now_s: f64) {
         self.last_heartbeat_s = Some(now_s);
         if let Some(st) = state {
+            // Held like a lost heartbeat (until a monitor speaks again), but not a fault.
+            self.monitor_left = st.last_event.as_ref().is_some_and(|e| e.cause == StopCause::Shutdown as i32);
             if st.mode == SafetyMode::ProtectiveStop as i32 && !self.stop_ordered {
                 self.stop_ordered = true;
                 self.stop_id = st.stop_id;
@@ -109,9 +114,9 @@ impl HoldLogic {
             None => false,
             Some(t) => now_s - self.last_heartbeat_s.unwrap_or(self.started_s) > t,
         };
-        let heartbeat_lost_now = lost && !self.heartbeat_lost;
+        let heartbeat_lost_now = lost && !self.heartbeat_lost && !self.monitor_left;
         self.heartbeat_lost = lost;
-        let hold = self.stop_ordered || lost;
+        let hold = self.stop_ordered || lost || self.monitor_left;
         let command = self.command.take().filter(|_| !hold);
         HoldDecision { hold, command, ack: self.pending_ack.take(), heartbeat_lost_now }
     }
@@ -154,6 +159,22 @@ mod tests {
         assert!(!h.poll(10.45).hold, "heartbeat back");
         assert!(h.poll(10.6).hold, "silent again");
         assert!(!HoldLogic::new(None, 0.0).poll(1e6).hold, "no watchdog");
+    }
+
+    #[test]
+    fn a_monitor_that_shut_down_is_held_for_without_a_fault() {
+        use crate::msg::SafetyEvent;
+        let mut h = HoldLogic::new(Some(0.1), 0.0);
+        h.on_safety_state(Some(&SafetyState::default()), 0.0);
+        let bye = SafetyEvent { cause: StopCause::Shutdown as i32, ..Default::default() };
+        h.on_safety_state(Some(&SafetyState { last_event: Some(bye), ..Default::default() }), 0.05);
+        let d = h.poll(0.5);
+        assert!(d.hold && !d.heartbeat_lost_now, "held, and the silence is not reported as a lost monitor");
+        // A monitor back again: as after a lost heartbeat, its own state decides; its
+        // silence is a fault again.
+        h.on_safety_state(Some(&SafetyState::default()), 1.0);
+        assert!(!h.poll(1.05).hold);
+        assert!(h.poll(1.5).heartbeat_lost_now);
     }
 
     #[test]

@@ -86,6 +86,10 @@ pub struct KalmanCalibration {
     pub sources: Vec<String>,
 }
 
+/// Longest AKF moving-average period a calibration may give, samples (100 s at 1 kHz;
+/// `calibrate` finds tens).
+pub const MAX_AKF_PERIOD: usize = 100_000;
+
 fn check_vec(file: &str, field: &str, v: &[f64], n: usize, allow_zero: bool) -> Result<(), String> {
     if v.len() != n {
         return Err(format!("{file}: {field} has {} values, expected {n} (one per joint)", v.len()));
@@ -120,6 +124,11 @@ impl KalmanCalibration {
         }
         if let Some(i) = a.period.iter().position(|&t| t == 0) {
             return Err(format!("{file}: akf.period[{i}] must be ≥ 1 sample"));
+        }
+        // The filter keeps a window of T samples per joint: a period read from the file
+        // must not size that allocation unchecked.
+        if let Some(i) = a.period.iter().position(|&t| t > MAX_AKF_PERIOD) {
+            return Err(format!("{file}: akf.period[{i}] = {} samples: at most {MAX_AKF_PERIOD}", a.period[i]));
         }
         check_vec(file, "akf.delta", &a.delta, n, false)?;
         check_vec(file, "akf.hma_var", &a.hma_var, n, false)?;

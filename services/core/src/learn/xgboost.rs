@@ -13,7 +13,10 @@
 
 use serde_json::Value;
 
-use super::gbt::{Ensemble, GbtModel, Precision, Target, Tree};
+use super::gbt::{Ensemble, GbtModel, Precision, Target, Tree, MAX_INPUTS};
+
+/// Most targets a model file may declare (one per joint in use; far more than any robot).
+pub const MAX_TARGETS: usize = 4096;
 
 fn field<'a>(v: &'a Value, path: &str) -> Result<&'a Value, String> {
     let mut cur = v;
@@ -82,11 +85,19 @@ pub fn from_value(doc: &Value) -> Result<GbtModel, String> {
     if !(n_inputs >= 1.0 && n_inputs.fract() == 0.0) {
         return Err(format!("learner.learner_model_param.num_feature: {n_inputs}"));
     }
+    if n_inputs > MAX_INPUTS as f64 {
+        return Err(format!("learner.learner_model_param.num_feature: {n_inputs}, a tree indexes at most {MAX_INPUTS}"));
+    }
     let n_inputs = n_inputs as usize;
     let n_targets = match mp.get("num_target") {
-        Some(v) => number(v, "learner.learner_model_param.num_target")?.max(1.0) as usize,
-        None => 1,
+        Some(v) => number(v, "learner.learner_model_param.num_target")?.max(1.0),
+        None => 1.0,
     };
+    // One ensemble is allocated per target before any tree is read.
+    if !(n_targets.fract() == 0.0 && n_targets <= MAX_TARGETS as f64) {
+        return Err(format!("learner.learner_model_param.num_target: {n_targets}, at most {MAX_TARGETS} targets"));
+    }
+    let n_targets = n_targets as usize;
     let base = base_scores(
         field(mp, "base_score").map_err(|e| format!("learner.learner_model_param.{e}"))?,
         "learner.learner_model_param.base_score",

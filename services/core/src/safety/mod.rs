@@ -9,5 +9,5 @@ pub mod monitor;
 pub mod rules;
 
 pub use body_regions::{region, BodyRegion, BODY_REGIONS, DEFAULT_REGION};
-pub use monitor::{cause_name, default_required_stages, MonitorConfig, MonitorCounts, Now, ResetOutcome, SafetyMonitor};
+pub use monitor::{cause_name, default_required_stages, is_orderly_end, MonitorConfig, MonitorCounts, Now, ResetOutcome, SafetyMonitor};
 pub use rules::{force_norm, CollisionDetector, CollisionRule, JointExcess, JointTorqueDetector, JointTorqueRule, PersistenceTimer};

@@ -9,7 +9,7 @@
 use std::fmt::Write as _;
 
 use crate::msg::{
-    ActiveEstimator, ExternalTorque, SafetyEvent, SafetyMode, SafetyState, StopAck, StopCause, StopCommand, SwitchKind, Wrench,
+    ActiveEstimator, ExternalTorque, SafetyEvent, SafetyMode, SafetyState, SourceEnd, StopAck, StopCause, StopCommand, SwitchKind, Wrench,
 };
 use crate::seq::{SeqCheck, SeqTracker};
 
@@ -245,6 +245,40 @@ impl SafetyMonitor {
         }
     }
 
+    /// The drive bridge's orderly end: a latched stop with the end's own cause (the drive
+    /// holds from here on), so what follows — the stream going silent, the stages
+    /// leaving — is not a fault. None when a stop is latched already.
+    pub fn on_source_end(&mut self, end: &SourceEnd, now: Now) -> Option<SafetyEvent> {
+        let cause = match StopCause::try_from(end.cause) {
+            Ok(StopCause::Shutdown) => StopCause::Shutdown,
+            _ => StopCause::SourceFinished,
+        };
+        let what = if cause == StopCause::Shutdown { "drive bridge shut down" } else { "source finished" };
+        self.trip(now, cause, end.last_seq, &[], |d| {
+            let _ = write!(d, "{what} after seq {} (epoch {}): {}; the drive holds", end.last_seq, end.epoch, end.detail);
+        })
+    }
+
+    /// The monitor itself is shut down: a stop with that cause, its last order to the drive
+    /// (which holds without a monitor, and so knows not to call the silence a fault).
+    /// The event is the state's last one either way (a stop latched before stays that stop).
+    pub fn on_shutdown(&mut self, now: Now) -> SafetyEvent {
+        let (seq, detail) = (self.last_seq, "safety monitor shut down; the drive holds");
+        if let Some(ev) = self.trip(now, StopCause::Shutdown, seq, &[], |d| d.push_str(detail)) {
+            return ev;
+        }
+        let ev = SafetyEvent {
+            time_ns: now.wall_ns,
+            cause: StopCause::Shutdown as i32,
+            detail: detail.to_string(),
+            values: Vec::new(),
+            seq,
+            stop_id: self.stop_id,
+        };
+        self.last_event = Some(ev.clone());
+        ev
+    }
+
     /// The drive bridge's acknowledgement. A stop counts as acknowledged when the bridge
     /// reports it is holding, a release when it reports it is not: both orders of one
     /// stop carry the same id, and a late ack of the stop must not pass for the release.
@@ -296,7 +330,7 @@ impl SafetyMonitor {
             }
         }
 
-        match self.seq.check(seq) {
+        match self.seq.check_in_run(seq, header.epoch) {
             SeqCheck::Next => {}
             SeqCheck::Gap(missing) => {
                 self.counts.gaps += 1;
@@ -698,6 +732,12 @@ impl SafetyMonitor {
     }
 }
 
+/// A stop that is an orderly end (a finite source's end, a shutdown), not a fault: logged
+/// at info, and not counted as a protective stop by the tools.
+pub fn is_orderly_end(c: StopCause) -> bool {
+    matches!(c, StopCause::SourceFinished | StopCause::Shutdown)
+}
+
 /// Short name of a cause, for logs and messages.
 pub fn cause_name(c: StopCause) -> &'static str {
     match c {
@@ -713,6 +753,8 @@ pub fn cause_name(c: StopCause) -> &'static str {
         StopCause::Operator => "operator",
         StopCause::Reset => "reset",
         StopCause::ResetRefused => "reset_refused",
+        StopCause::SourceFinished => "source_finished",
+        StopCause::Shutdown => "shutdown",
         // Causes appended to the schema later still get a name.
         #[allow(unreachable_patterns)]
         _ => "other",

@@ -41,6 +41,10 @@ pub trait Stage: Sized + Send + 'static {
     /// One line for `--help`.
     const ABOUT: &'static str;
     type Args: StageArgs;
+    /// One per robot: a second instance refuses to start while another one's liveliness
+    /// token is alive (two sources, mappers, monitors or controllers for one arm would
+    /// interleave their streams and orders, and nothing downstream could tell them apart).
+    const UNIQUE: bool = false;
 
     /// Builds the stage from its flags; errors name the flag.
     fn build(args: &Self::Args, ctx: &StageContext) -> Result<Self, StageError>;

@@ -387,7 +387,7 @@ pub(crate) fn input_wanted(name: &str) -> bool {
         || is_indexed(name, "qd_")
 }
 
-fn estimate_wanted(name: &str) -> bool {
+pub(crate) fn estimate_wanted(name: &str) -> bool {
     name == "t" || name == "collision" || name.starts_with("fext_") || is_indexed(name, "tau_ext_")
 }
 

@@ -551,6 +551,11 @@ pub struct Scenario {
     pub loads: Vec<Load>,
 }
 
+/// Most physics substeps in one control period (the default is 4).
+pub const MAX_SUBSTEPS_PER_PERIOD: u64 = 1000;
+/// Most physics substeps of the pre-roll (the default is 2000: 0.5 s of 0.25 ms).
+pub const MAX_PREROLL_SUBSTEPS: u64 = 1_000_000;
+
 impl Scenario {
     /// A built-in scenario by name (see [`BUILTIN`]) or a TOML file by path.
     pub fn load(name_or_path: &str) -> Result<Scenario, DriveError> {
@@ -592,6 +597,16 @@ impl Scenario {
         if ratio < 0.5 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(format!("substep_s = {} must divide period_s = {} a whole number of times", self.substep_s, self.period_s));
         }
+        // The simulator runs every substep of a period, and the whole pre-roll before its
+        // first sample: both bounded, so a typo cannot stall it for hours.
+        if ratio.round() > MAX_SUBSTEPS_PER_PERIOD as f64 {
+            return Err(format!(
+                "substep_s = {} gives {} substeps per period_s = {}: at most {MAX_SUBSTEPS_PER_PERIOD}",
+                self.substep_s,
+                ratio.round(),
+                self.period_s
+            ));
+        }
         if let Some(d) = self.duration_s {
             if !(d.is_finite() && d >= 0.0) {
                 return Err(format!("duration_s = {d} must be finite and >= 0"));
@@ -599,6 +614,13 @@ impl Scenario {
         }
         if !(self.preroll_s.is_finite() && self.preroll_s >= 0.0) {
             return Err(format!("preroll_s = {} must be finite and >= 0", self.preroll_s));
+        }
+        let preroll_substeps = (self.preroll_s / self.period_s).round() * ratio.round();
+        if preroll_substeps > MAX_PREROLL_SUBSTEPS as f64 {
+            return Err(format!(
+                "preroll_s = {} is {preroll_substeps:.0} physics substeps of {} s before t = 0: at most {MAX_PREROLL_SUBSTEPS}",
+                self.preroll_s, self.substep_s
+            ));
         }
         crate::msg::check_finite("gravity", &self.gravity)?;
         let m = &self.mismatch;
