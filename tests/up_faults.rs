@@ -336,17 +336,24 @@ async fn the_end_of_a_finite_source_is_an_orderly_stop_not_an_error() {
 #[test]
 fn a_users_error_is_one_line_without_a_backtrace_even_with_rust_backtrace_set() {
     let missing = "/nonexistent/wf-recording.csv";
+    std::fs::write("/tmp/wf-broken-robot.toml", "name = \"x\"\n[[joint\n").unwrap();
     for (binary, a) in [
         ("wrenchflow", vec!["estimate", "--robot", "ur5", "--input", missing, "-o", "/tmp/wf-never.csv"]),
         ("wrenchflow", vec!["model", "--robot", "/nonexistent/robot.toml", "--input", missing, "-o", "/tmp/wf-never.csv"]),
         ("dynamics", vec!["--robot", "/nonexistent/robot.toml"]),
+        // TOML's own error carries a source snippet over several lines.
+        ("wrenchflow", vec!["model", "--robot", "/tmp/wf-broken-robot.toml", "--input", missing, "-o", "/tmp/wf-never.csv"]),
     ] {
         let out = Command::new(bin(binary)).args(&a).env("RUST_BACKTRACE", "1").stdin(Stdio::null()).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
         assert!(!out.status.success(), "{binary} {a:?} succeeded");
         assert_eq!(lines.len(), 1, "{binary} {a:?}: one line, got: {err}");
-        assert!(lines[0].starts_with("error: ") && lines[0].contains("/nonexistent/"), "{binary} {a:?}: {err}");
+        assert!(
+            lines[0].starts_with("error: ")
+                && (lines[0].contains("/nonexistent/") || lines[0].contains("wf-broken-robot.toml: TOML parse error")),
+            "{binary} {a:?}: {err}"
+        );
         assert!(!err.to_lowercase().contains("backtrace"), "{err}");
     }
 }

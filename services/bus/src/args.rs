@@ -106,9 +106,26 @@ pub fn exit_code(result: anyhow::Result<()>) -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", one_line(&format!("{e:#}")));
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+/// A message folded onto one line: a parser's source snippet (`2 | [[joint`, `|   ^`,
+/// as TOML's errors carry) is dropped, the other lines joined.
+pub fn one_line(message: &str) -> String {
+    let snippet = |l: &str| l.trim_start_matches(|c: char| c.is_ascii_digit()).trim_start().starts_with('|');
+    message.lines().map(str::trim).filter(|l| !l.is_empty() && !snippet(l)).collect::<Vec<_>>().join(": ")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_toml_error_folds_onto_one_line() {
+        let m =
+            "bad.toml: TOML parse error at line 2, column 8\n  |\n2 | [[joint\n  |        ^\ninvalid table header\nexpected `.`, `]]`\n";
+        assert_eq!(super::one_line(m), "bad.toml: TOML parse error at line 2, column 8: invalid table header: expected `.`, `]]`");
     }
 }
 
