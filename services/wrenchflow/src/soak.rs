@@ -1023,10 +1023,8 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
             report.streams.push(StreamRow { published: s.samples_out, recorded: recorded(&t), topic: t });
         }
     }
-    if let (Some(s), 1) = (find(&format!("{mapper}/")), graph.estimators.len()) {
-        // With one estimator every sample the mapper sends is on the active stream.
-        report.streams.push(StreamRow { topic: keys.wrench(), published: s.samples_out, recorded: recorded(&keys.wrench()) });
-    }
+    // No row for the active wrench: the mapper counts every sample it maps, also those it
+    // holds back with no active estimator; its seqs are checked against 1..N instead.
     if let Some(s) = find(&monitor) {
         // One state per wrench sample, and heartbeats besides.
         report.streams.push(StreamRow { topic: keys.safety_state(), published: s.samples_out, recorded: recorded(&keys.safety_state()) });
