@@ -117,7 +117,8 @@ pub async fn refuse_second_instance(session: &Session, keys: &wrenchflow_core::k
     // A session can open before its first link is up (Zenoh's scouting delay): a query
     // then reaches nobody. Wait for a peer or router first — a stage alone on the network
     // has nobody to collide with, and starts after the wait.
-    let connected_by = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let started = std::time::Instant::now();
+    let connected_by = started + std::time::Duration::from_secs(10);
     // In a peer mesh the others' tokens come over the direct links gossip makes after
     // the first one: wait until the count of links has settled too.
     let (mut links, mut steady) = (0, 0);
@@ -126,6 +127,11 @@ pub async fn refuse_second_instance(session: &Session, keys: &wrenchflow_core::k
         let n = info.peers_zid().await.count() + info.routers_zid().await.count();
         steady = if n > 0 && n == links { steady + 1 } else { 0 };
         links = n;
+        // No link at all after 3 s: alone (an in-process graph's own session, a first
+        // stage up before its router).
+        if n == 0 && started.elapsed() > std::time::Duration::from_secs(3) {
+            break;
+        }
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
     }
     // Two queries a little apart: a link that has just come up may not have brought the
