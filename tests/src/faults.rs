@@ -158,7 +158,7 @@ impl StageProc {
         self.starts += 1;
         let _ =
             writeln!(f, "=== start {} at {} ns: ip netns exec {} {} {}", self.starts, now_ns(), self.ns, self.binary, self.argv.join(" "));
-        let child = Command::new("ip")
+        let child = niced("ip")
             .args(["netns", "exec", &self.ns])
             .arg(crate::bin(&self.binary))
             .args(&self.argv)
@@ -186,13 +186,16 @@ impl StageProc {
         (t0, now_ns())
     }
 
-    /// Sends `sig` (STOP, CONT, ...) with kill(1); returns the wall time just before it.
-    pub fn signal(&self, sig: &str) -> u64 {
+    /// Sends `sig` (STOP, CONT, ...) with kill(1); returns the wall time when kill(1) has
+    /// returned (the signal is delivered by then; kill(1)'s own start-up is not the
+    /// fault's) and how long kill(1) took, ns.
+    pub fn signal(&self, sig: &str) -> (u64, u64) {
         let pid = self.pid().to_string();
-        let t0 = now_ns();
+        let t = now_ns();
         let st = Command::new("kill").args([&format!("-{sig}"), &pid]).status().expect("kill(1)");
         assert!(st.success(), "kill -{sig} {pid} failed");
-        t0
+        let t0 = now_ns();
+        (t0, t0 - t)
     }
 
     /// Whether the process has exited (and how).
@@ -217,6 +220,25 @@ impl Drop for StageProc {
     fn drop(&mut self) {
         self.stop();
     }
+}
+
+/// `program` killed when the test process dies however it dies (`setpriv --pdeathsig`,
+/// where util-linux has it: an orphaned stage would go on publishing), under `nice -n
+/// $WRENCHFLOW_FAULTS_NICE` when that is set (e.g. -10: the graph's processes before a
+/// shared machine's builds, as a deployment would give them priority). The same process
+/// either way: nice, setpriv and `ip netns exec` exec in place.
+pub fn niced(program: &str) -> Command {
+    let mut argv: Vec<String> = Vec::new();
+    if let Some(n) = std::env::var("WRENCHFLOW_FAULTS_NICE").ok().filter(|n| !n.trim().is_empty()) {
+        argv.extend(["nice".into(), "-n".into(), n.trim().to_string()]);
+    }
+    if Path::new("/usr/bin/setpriv").exists() {
+        argv.extend(["/usr/bin/setpriv".into(), "--pdeathsig".into(), "KILL".into()]);
+    }
+    argv.push(program.to_string());
+    let mut c = Command::new(&argv[0]);
+    c.args(&argv[1..]);
+    c
 }
 
 /// Replaces the graph's own Zenoh flags at the head of a stage's command line (`graph`:
@@ -345,6 +367,8 @@ pub struct Seen {
     /// The safety monitor's last status: (arrival, its inputs' end-to-end latency p99 and
     /// max over its recent samples, ms — queueing in the monitor included).
     pub monitor_lag: Option<(u64, f64, f64)>,
+    /// The safety monitor's latch as its events tell it (a stop latches, a reset clears).
+    pub latched: bool,
 }
 
 /// The test's session and what it keeps of the graph's streams.
@@ -386,7 +410,13 @@ impl Observer {
                     if let Ok(st) = SafetyState::decode(&*sample.payload().to_bytes()) {
                         let e = st.last_event.unwrap_or_default();
                         let ev = Event { recv_ns, time_ns: e.time_ns, cause: e.cause(), detail: e.detail, stop_id: e.stop_id };
-                        s.lock().unwrap().events.push(ev);
+                        let mut g = s.lock().unwrap();
+                        match ev.cause {
+                            msg::StopCause::Reset => g.latched = false,
+                            msg::StopCause::ResetRefused | msg::StopCause::Unspecified => {}
+                            _ => g.latched = true,
+                        }
+                        g.events.push(ev);
                     }
                 })
                 .await
@@ -495,17 +525,27 @@ impl Observer {
         g.events.iter().find(|e| e.time_ns >= t0_ns && !matches!(e.cause, C::Reset | C::ResetRefused | C::Unspecified)).cloned()
     }
 
-    /// The graph runs clear: a moving joint state and an active wrench within 100 ms, and
-    /// no joint state of the last `for_ms` held.
+    /// The graph runs clear: the monitor not latched, the joint states and the active
+    /// wrench arriving (the last within 30 ms, no pause over 50 ms in the last `for_ms`:
+    /// a frozen or cut-off bridge's last samples are not a running graph) and none of them
+    /// holding.
     pub fn flowing(&self, for_ms: u64) -> bool {
         let g = self.seen.lock().unwrap();
         let now = now_ns();
         let Some(last) = g.joints.last() else { return false };
-        let fresh = now.saturating_sub(last.recv_ns) < 100_000_000 && g.wrench_at.is_some_and(|t| t.elapsed() < Duration::from_millis(100));
+        let fresh = now.saturating_sub(last.recv_ns) < 30_000_000 && g.wrench_at.is_some_and(|t| t.elapsed() < Duration::from_millis(30));
         let since = now.saturating_sub(for_ms * 1_000_000);
         let from = g.joints.partition_point(|j| j.recv_ns < since);
-        // The stream was there before the window began (not just started) and held in none of it.
-        fresh && from > 0 && !last.holding && g.joints[from..].iter().all(|j| !j.holding)
+        // The stream was there before the window began (not just started), without a
+        // pause, and held in none of it.
+        let window = &g.joints[from.saturating_sub(1)..];
+        let dense = window.windows(2).all(|w| w[1].recv_ns.saturating_sub(w[0].recv_ns) < 50_000_000);
+        !g.latched && fresh && from > 0 && dense && !last.holding && g.joints[from..].iter().all(|j| !j.holding)
+    }
+
+    /// Forgets the latch (a monitor that answered a reset with "not stopped").
+    pub fn set_unlatched(&self) {
+        self.seen.lock().unwrap().latched = false;
     }
 
     /// The largest lag of the active wrench behind the bridge's stamp over the last

@@ -119,6 +119,13 @@ pub fn one_line(message: &str) -> String {
     message.lines().map(str::trim).filter(|l| !l.is_empty() && !snippet(l)).collect::<Vec<_>>().join(": ")
 }
 
+/// Logs through `tracing`, filtered by RUST_LOG (default: info).
+pub fn init_tracing() {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -127,11 +134,4 @@ mod tests {
             "bad.toml: TOML parse error at line 2, column 8\n  |\n2 | [[joint\n  |        ^\ninvalid table header\nexpected `.`, `]]`\n";
         assert_eq!(super::one_line(m), "bad.toml: TOML parse error at line 2, column 8: invalid table header: expected `.`, `]]`");
     }
-}
-
-/// Logs through `tracing`, filtered by RUST_LOG (default: info).
-pub fn init_tracing() {
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }
