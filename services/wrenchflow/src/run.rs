@@ -138,10 +138,11 @@ pub async fn run_many(
             Health::SourceFinished { ok: true, .. } => source_done_at = Some(Instant::now()),
             Health::Up => {}
         }
-        // After the source ends, whatever has not arrived within a few seconds was
-        // rejected by a stage (it counts them in its status).
+        // After the source ends, whatever has not arrived within 15 s was rejected by a
+        // stage (it counts them in its status); a loaded host's graph may still be
+        // draining seconds of backlog (the stages block, never drop).
         if let Some(t) = source_done_at {
-            if t.elapsed() > Duration::from_secs(5) {
+            if t.elapsed() > Duration::from_secs(15) {
                 break;
             }
         }
