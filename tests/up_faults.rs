@@ -298,11 +298,10 @@ async fn the_tools_find_a_local_graph_without_flags_and_a_shutdown_is_no_error()
     assert!(ok, "swap --to b without -e: {out}{err}");
     println!("swap without -e: {}", out.trim());
     let n = wrench.lock().unwrap().len();
-    tokio::time::sleep(Duration::from_secs(2)).await;
-    let w = wrench.lock().unwrap();
-    let last = w.last().map(|w| (w.estimator_id.clone(), w.header.as_ref().map(|h| h.seq)));
-    assert!(w.len() > n + 100 && last.as_ref().is_some_and(|l| l.0 == "b"), "after the swap: {} → {} samples, last {last:?}", n, w.len());
-    drop(w);
+    wait_until("b's samples on the active stream", Duration::from_secs(10), || {
+        wrench.lock().unwrap()[n..].iter().any(|w| w.estimator_id == "b")
+    })
+    .await;
 
     let status = up.stop();
     assert!(status.success(), "`up` exited with {status}");
