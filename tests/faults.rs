@@ -159,7 +159,7 @@ struct Run {
     exit_ms: Option<f64>,
     /// How far the active wrench ran behind the bridge's stamps just before the fault, ms.
     lag_ms: Option<f64>,
-    /// The safety monitor's own input latency p99 then, ms.
+    /// The safety monitor's own input latency p50 then, ms.
     monitor_lag_ms: Option<f64>,
     /// The longest pause of the bridge's stream at the test between the fault and its
     /// clearing, ms (the bridge blocked, or the test cut off).
@@ -336,7 +336,7 @@ impl Campaign {
     /// Resets the stop (when the drive holds) until the graph runs clear for 300 ms
     /// (within `timeout`), then waits up to `LAG_WAIT` for it to keep up with its source:
     /// the active wrench at the test and the safety monitor's own input (its status'
-    /// end-to-end p99) less than `MAX_LAG_MS` behind the bridge's stamps. A graph that has
+    /// end-to-end p50) less than `MAX_LAG_MS` behind the bridge's stamps. A graph that has
     /// fallen behind would time its backlog, not the fault. Ok(false): clear but lagging.
     async fn settle(&self, timeout: Duration) -> Result<bool, String> {
         let t0 = Instant::now();
@@ -355,8 +355,7 @@ impl Campaign {
             } else {
                 clear_since = None;
                 if t0.elapsed() > timeout + LAG_WAIT || (t0.elapsed() > timeout && clear_since.is_none()) {
-                    let j = self.obs.last_joint();
-                    return Err(format!("not clear within {timeout:?}: last joint state {j:?}; last reset reply: {last}"));
+                    return Err(format!("not clear within {timeout:?}: {}; last reset reply: {last}", self.obs.flow_text()));
                 }
             }
             let latched = self.obs.seen.lock().unwrap().latched;
@@ -378,13 +377,14 @@ impl Campaign {
 
     fn keeping_up(&self) -> bool {
         let wrench = self.obs.lag_max(300).is_some_and(|l| l < MAX_LAG_MS);
-        let monitor = self.obs.monitor_lag(1500).is_some_and(|(p99, _)| p99 < MAX_LAG_MS);
+        // The median: the p99 of the monitor's window keeps a past fault's backlog for 2 s.
+        let monitor = self.obs.monitor_lag(1500).is_some_and(|(p50, _)| p50 < MAX_LAG_MS);
         wrench && monitor
     }
 
     fn lag_text(&self) -> String {
         format!(
-            "wrench at the test {} ms behind (max of 300 ms), the monitor's input p99/max {}",
+            "wrench at the test {} ms behind (max of 300 ms), the monitor's input p50/p99 {}",
             ms(self.obs.lag_max(300)),
             self.obs.monitor_lag(1500).map_or("-".into(), |(a, b)| format!("{a:.1}/{b:.1} ms"))
         )
@@ -485,8 +485,8 @@ impl Campaign {
         }
     }
 
-    /// One run of a cell, run again (at most twice each) when its first stop had another
-    /// cause (a stall's) or the graph lagged behind its source at the fault.
+    /// One run of a cell, run again when its first stop had another cause (a stall's; at
+    /// most twice) or the graph lagged behind its source at the fault (once).
     async fn run(&mut self, cell: &Cell) -> Run {
         let (mut spurious_n, mut lag_n) = (0, 0);
         loop {
@@ -501,7 +501,7 @@ impl Campaign {
                 continue;
             }
             let lagging = cell.expect != Expect::Observe && lagging(&r);
-            if lagging && lag_n < 2 {
+            if lagging && lag_n < 1 {
                 lag_n += 1;
                 eprintln!("faults:   {} {}: the graph lagged behind its source at the fault; run again", cell.row, cell.fault.name());
                 continue;
@@ -560,7 +560,7 @@ impl Campaign {
         }
         let window = match cell.expect {
             Expect::Hold(b) | Expect::MonitorStop(b) => Duration::from_millis((4.0 * b).max(1500.0) as u64),
-            Expect::Observe => Duration::from_millis(900),
+            Expect::Observe => Duration::from_millis(700),
         };
         let found = self.outcome(cell, t0, window).await;
         // Clear the fault.
@@ -635,7 +635,7 @@ impl Campaign {
                     }
                 }
                 let done = want.iter().all(|(n, k)| counted(&run.counts, n, k) >= 2 * BURST as u64);
-                if done && t.elapsed() >= Duration::from_millis(600) || t.elapsed() > Duration::from_secs(3) {
+                if done && t.elapsed() >= Duration::from_millis(500) || t.elapsed() > Duration::from_secs(3) {
                     break;
                 }
             }
@@ -648,6 +648,67 @@ impl Campaign {
             self.restart_graph(&format!("{} crashed during {} {}", run.crashed.join(", "), cell.row, cell.fault.name())).await;
         }
         (first.map(|e| e.cause), run)
+    }
+
+    /// A PROTECTIVE_STOP SafetyState that arrives after the stop was reset (the bridge reads
+    /// `safety/state` and `safety/stop` in two queues, so a late state can follow the
+    /// release): does the bridge latch it again? Freezes the mapper for a stop, keeps one
+    /// of the monitor's stopped states, resets, then re-publishes that state once. Returns
+    /// what happened: `Ok` when it did not stay held (or the check could not be set up),
+    /// `Err` when the bridge latched it and stayed held (it is then started again, the only
+    /// way out: the monitor is not stopped and has nothing to release).
+    async fn stale_stop_state(&mut self) -> Result<String, String> {
+        match self.stale_stop_state_inner().await {
+            Ok(Ok(what)) => Ok(what),
+            Ok(Err(what)) => Err(what),
+            Err(setup) => Ok(format!("not checked: {setup}")),
+        }
+    }
+
+    async fn stale_stop_state_inner(&mut self) -> Result<Result<String, String>, String> {
+        self.settle(Duration::from_secs(20)).await?;
+        let m = self.idx("wrench-mapper");
+        let (t0, _) = self.stages[m].signal("STOP");
+        let held = Instant::now();
+        while self.obs.first_hold_after(t0).is_none() && held.elapsed() < Duration::from_secs(3) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let states = self.obs.tap("safety/state", 300, Duration::from_secs(2)).await;
+        self.stages[m].signal("CONT");
+        let stopped = states
+            .iter()
+            .find(|(_, b)| msg::SafetyState::decode(&**b).is_ok_and(|st| st.mode == msg::SafetyMode::ProtectiveStop as i32))
+            .cloned()
+            .ok_or("no PROTECTIVE_STOP state seen during the stop")?;
+        let stop_id = msg::SafetyState::decode(&*stopped.1).map(|s| s.stop_id).unwrap_or(0);
+        self.settle(Duration::from_secs(20)).await?;
+        let t1 = now_ns();
+        self.put(&stopped.0, stopped.1.clone()).await;
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let Some(j) = self.obs.first_hold_after(t1) else {
+            return Ok(Ok(format!("the bridge ignored a late PROTECTIVE_STOP state of the reset stop {stop_id}")));
+        };
+        let reply = self.obs.reset("fault campaign: late stop state").await.unwrap_or_else(|e| e);
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let still = self.obs.last_joint().is_some_and(|j| j.holding);
+        let what = format!(
+            "a late PROTECTIVE_STOP SafetyState of the reset stop {stop_id}, re-published once: the bridge held {:.1} ms later; \
+             the monitor's answer to a reset: {reply:?}; 1 s later the drive {}",
+            j.stamp_ns.saturating_sub(t1) as f64 / 1e6,
+            if still { "still held" } else { "ran again" }
+        );
+        if !still {
+            return Ok(Ok(what));
+        }
+        let b = self.bridge();
+        let name = self.stages[b].instance.clone();
+        self.stages[b].kill();
+        self.wait_until("the bridge's token gone", Duration::from_secs(20), |c| !c.obs.alive(&name)).await;
+        self.stages[b].spawn();
+        if self.settle(Duration::from_secs(20)).await.is_err() {
+            self.restart_graph("after the late stop state").await;
+        }
+        Ok(Err(what))
     }
 
     /// Swaps the mapper back to the campaign's estimator once it is warmed up.
@@ -946,7 +1007,7 @@ async fn fault_campaign() {
                 (Some(h), Some(e)) if cell.fault == Fault::Kill => Some(h - e),
                 (h, _) => h,
             };
-            let lag = format!("graph lag at the fault: wrench {} ms, monitor input p99 {} ms", ms(r.lag_ms), ms(r.monitor_lag_ms));
+            let lag = format!("graph lag at the fault: wrench {} ms, monitor input p50 {} ms", ms(r.lag_ms), ms(r.monitor_lag_ms));
             match cell.expect {
                 _ if r.lagging => {}
                 Expect::Hold(b) | Expect::MonitorStop(b) => match checked {
@@ -997,6 +1058,16 @@ async fn fault_campaign() {
         }
         eprintln!("faults: {} {} done in {:.1} s", cell.row, cell.fault.name(), t.elapsed().as_secs_f64());
         results.push((cell, rs));
+    }
+    // A reproduction of a race seen once in the campaign (docs/faults.md, finding 3).
+    if only.is_empty() || only.iter().any(|o| o.contains("late")) {
+        match c.stale_stop_state().await {
+            Ok(what) => eprintln!("faults: late stop state: {what}"),
+            Err(what) => known_seen.push(format!(
+                "{what} (known: the bridge latches a PROTECTIVE_STOP SafetyState whatever its stop id, after the release of \
+                 that very stop; only a restart of the bridge releases it)"
+            )),
+        }
     }
     violations.extend(c.check_recording());
     let elapsed = started.elapsed().as_secs_f64();

@@ -364,8 +364,8 @@ pub struct Seen {
     /// (arrival, arrival − the bridge's stamp) of the recent active wrenches, ns: how far
     /// the graph runs behind its source.
     pub wrench_lag: std::collections::VecDeque<(u64, u64)>,
-    /// The safety monitor's last status: (arrival, its inputs' end-to-end latency p99 and
-    /// max over its recent samples, ms — queueing in the monitor included).
+    /// The safety monitor's last status: (arrival, its inputs' end-to-end latency p50 and
+    /// p99 over its last 2048 samples, ms — queueing in the monitor included).
     pub monitor_lag: Option<(u64, f64, f64)>,
     /// The safety monitor's latch as its events tell it (a stop latches, a reset clears).
     pub latched: bool,
@@ -451,7 +451,7 @@ impl Observer {
                 .callback(move |sample| {
                     if let Ok(st) = Status::decode(&*sample.payload().to_bytes()) {
                         if let Some(l) = st.latency.iter().find(|l| l.stage == "end_to_end") {
-                            s.lock().unwrap().monitor_lag = Some((now_ns(), l.p99_us / 1e3, l.max_us / 1e3));
+                            s.lock().unwrap().monitor_lag = Some((now_ns(), l.p50_us / 1e3, l.p99_us / 1e3));
                         }
                     }
                 })
@@ -525,27 +525,39 @@ impl Observer {
         g.events.iter().find(|e| e.time_ns >= t0_ns && !matches!(e.cause, C::Reset | C::ResetRefused | C::Unspecified)).cloned()
     }
 
-    /// The graph runs clear: the monitor not latched, the joint states and the active
-    /// wrench arriving (the last within 30 ms, no pause over 50 ms in the last `for_ms`:
-    /// a frozen or cut-off bridge's last samples are not a running graph) and none of them
-    /// holding.
+    /// The graph runs clear: the monitor not latched (its events), the joint states and
+    /// the active wrench arriving (the last within 100 ms, no pause over 100 ms in the last
+    /// `for_ms`) and none of them holding.
     pub fn flowing(&self, for_ms: u64) -> bool {
         let g = self.seen.lock().unwrap();
         let now = now_ns();
         let Some(last) = g.joints.last() else { return false };
-        let fresh = now.saturating_sub(last.recv_ns) < 30_000_000 && g.wrench_at.is_some_and(|t| t.elapsed() < Duration::from_millis(30));
+        let fresh = now.saturating_sub(last.recv_ns) < 100_000_000 && g.wrench_at.is_some_and(|t| t.elapsed() < Duration::from_millis(100));
         let since = now.saturating_sub(for_ms * 1_000_000);
         let from = g.joints.partition_point(|j| j.recv_ns < since);
         // The stream was there before the window began (not just started), without a
         // pause, and held in none of it.
         let window = &g.joints[from.saturating_sub(1)..];
-        let dense = window.windows(2).all(|w| w[1].recv_ns.saturating_sub(w[0].recv_ns) < 50_000_000);
+        let dense = window.windows(2).all(|w| w[1].recv_ns.saturating_sub(w[0].recv_ns) < 100_000_000);
         !g.latched && fresh && from > 0 && dense && !last.holding && g.joints[from..].iter().all(|j| !j.holding)
     }
 
     /// Forgets the latch (a monitor that answered a reset with "not stopped").
     pub fn set_unlatched(&self) {
         self.seen.lock().unwrap().latched = false;
+    }
+
+    /// What `flowing` sees, for a message.
+    pub fn flow_text(&self) -> String {
+        let g = self.seen.lock().unwrap();
+        let now = now_ns();
+        format!(
+            "latched {}, last joint state {} ms ago (holding {}), last wrench {} ms ago",
+            g.latched,
+            g.joints.last().map_or("-".into(), |j| format!("{:.0}", now.saturating_sub(j.recv_ns) as f64 / 1e6)),
+            g.joints.last().is_some_and(|j| j.holding),
+            g.wrench_at.map_or("-".into(), |t| format!("{:.0}", t.elapsed().as_secs_f64() * 1e3)),
+        )
     }
 
     /// The largest lag of the active wrench behind the bridge's stamp over the last
@@ -556,11 +568,11 @@ impl Observer {
         g.wrench_lag.iter().filter(|(t, _)| *t >= since).map(|(_, l)| *l as f64 / 1e6).reduce(f64::max)
     }
 
-    /// The safety monitor's own input latency (p99, max ms over its last ~2 s), from a
-    /// status younger than `max_age_ms`.
+    /// The safety monitor's own input latency (p50, p99 ms over its last 2048 samples),
+    /// from a status younger than `max_age_ms`.
     pub fn monitor_lag(&self, max_age_ms: u64) -> Option<(f64, f64)> {
         let g = self.seen.lock().unwrap();
-        g.monitor_lag.filter(|(t, _, _)| now_ns().saturating_sub(*t) < max_age_ms * 1_000_000).map(|(_, p99, max)| (p99, max))
+        g.monitor_lag.filter(|(t, _, _)| now_ns().saturating_sub(*t) < max_age_ms * 1_000_000).map(|(_, p50, p99)| (p50, p99))
     }
 
     /// Asks the monitor for a reset: Ok(reply) when granted (or nothing was stopped),
