@@ -72,13 +72,20 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     // Plots update: counters grow between two looks, frames come at ~30 Hz.
     let s1 = num(&b.wait_for("document.getElementById('samples').textContent", long, |v| num(v) > 0.0).await);
     let q1 = num(&b.eval("document.getElementById('seq').textContent").await);
+    // The frames' own server times, not the wall clock here: a page that fell behind
+    // (chromium starting on a loaded CI host) drains the server's queued frames in a
+    // burst, which says nothing about the decimation (65 frames/s seen once that way).
+    let last_t = "(d => d.t[d.t.length - 1])(window.wrenchflowDashboard)";
     let f1 = b.eval("window.wrenchflowDashboard.frames").await.as_f64().unwrap();
+    let t1 = b.eval(last_t).await.as_f64().unwrap();
     tokio::time::sleep(Duration::from_secs(2)).await;
     let s2 = num(&b.eval("document.getElementById('samples').textContent").await);
     let q2 = num(&b.eval("document.getElementById('seq').textContent").await);
     let f2 = b.eval("window.wrenchflowDashboard.frames").await.as_f64().unwrap();
+    let t2 = b.eval(last_t).await.as_f64().unwrap();
     assert!(s2 > s1 && q2 > q1, "samples {s1} → {s2}, seq {q1} → {q2}");
-    let fps = (f2 - f1) / 2.0;
+    assert!(t2 - t1 > 0.5, "frames arrive: server time {t1} → {t2} s in 2 s here");
+    let fps = (f2 - f1) / (t2 - t1);
     assert!((10.0..=45.0).contains(&fps), "≈30 frames/s decimated by the server, got {fps}");
     let plotted = b.eval("window.wrenchflowDashboard.wrench.filter(w => w && w.length === 6).length").await.as_f64().unwrap();
     assert!(plotted > 20.0, "wrench history for the plots: {plotted}");

@@ -109,6 +109,31 @@ impl Net {
         ip(&["-n", &self.switch, "link", "set", &format!("{}R", self.tag), if up { "up" } else { "down" }])
     }
 
+    /// Several nodes' links (and the root's, with `root`) down or up at once: one `ip
+    /// -batch`, so a group is cut in the same instant.
+    pub fn links(&self, nodes: &[usize], root: bool, up: bool) -> Result<(), String> {
+        use std::io::Write;
+        let state = if up { "up" } else { "down" };
+        let mut lines: Vec<String> = nodes.iter().map(|k| format!("link set {}b{k} {state}", self.tag)).collect();
+        if root {
+            lines.push(format!("link set {}R {state}", self.tag));
+        }
+        let mut child = Command::new("ip")
+            .args(["-n", &self.switch, "-batch", "-"])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| format!("ip -batch: {e}"))?;
+        child.stdin.take().unwrap().write_all((lines.join("\n") + "\n").as_bytes()).map_err(|e| e.to_string())?;
+        let out = child.wait_with_output().map_err(|e| e.to_string())?;
+        if out.status.success() {
+            Ok(())
+        } else {
+            Err(format!("ip -batch {lines:?}: {}", String::from_utf8_lossy(&out.stderr).trim()))
+        }
+    }
+
     fn remove(&self) {
         let _ = ip(&["netns", "del", &self.switch]);
         for ns in &self.nodes {
@@ -527,10 +552,14 @@ impl Observer {
 
     /// The graph runs clear: the monitor not latched (its events), the joint states and
     /// the active wrench arriving (the last within 100 ms, no pause over 100 ms in the last
-    /// `for_ms`) and none of them holding.
-    pub fn flowing(&self, for_ms: u64) -> bool {
+    /// `for_ms`, which began after `after_ns`) and none of them holding.
+    pub fn flowing(&self, for_ms: u64, after_ns: u64) -> bool {
         let g = self.seen.lock().unwrap();
         let now = now_ns();
+        // A whole window after `after_ns` (the fault cleared): what arrived before cannot pass.
+        if now.saturating_sub(after_ns) < for_ms * 1_000_000 {
+            return false;
+        }
         let Some(last) = g.joints.last() else { return false };
         let fresh = now.saturating_sub(last.recv_ns) < 100_000_000 && g.wrench_at.is_some_and(|t| t.elapsed() < Duration::from_millis(100));
         let since = now.saturating_sub(for_ms * 1_000_000);
