@@ -1095,10 +1095,9 @@ async fn fault_campaign() {
     if only.is_empty() || only.iter().any(|o| o.contains("late")) {
         match c.stale_stop_state().await {
             Ok(what) => eprintln!("faults: late stop state: {what}"),
-            Err(what) => known_seen.push(format!(
-                "{what} (known: the bridge latches a PROTECTIVE_STOP SafetyState whatever its stop id, after the release of \
-                 that very stop; only a restart of the bridge releases it)"
-            )),
+            Err(what) => {
+                violations.push(format!("{what} (a stop latched by a late state must be released by the monitor's next RUNNING state)"))
+            }
         }
     }
     violations.extend(c.check_recording());

@@ -66,6 +66,7 @@ use super::pi::{Pi, PiGains};
 use crate::mapping::DampingConfig;
 use crate::model::{frame_jacobian, frame_placement, Data, Model, Robot};
 use crate::msg::{JointCommand, SafetyState, Wrench};
+use crate::time::ClockCheck;
 
 /// Everything the controller is configured with. See `Default` for the reasoning behind
 /// each default.
@@ -329,7 +330,7 @@ pub struct HybridController {
     running: bool,
     q_cmd: Vec<f64>,
     qd_cmd: Vec<f64>,
-    prev_t: Option<f64>,
+    clock: crate::time::SourceClock,
     /// The source's run: a new one (a looping source's wrap) starts the controller over.
     epoch: crate::stage::EpochWatch,
     r_task: Matrix3<f64>,
@@ -380,7 +381,7 @@ impl HybridController {
             pi,
             phase: Phase::Idle,
             running: true,
-            prev_t: None,
+            clock: crate::time::SourceClock::default(),
             epoch: crate::stage::EpochWatch::default(),
             r_task: Matrix3::identity(),
             p_start: Vector3::zeros(),
@@ -469,7 +470,7 @@ impl HybridController {
     /// Forgets everything except the configuration and the safety gate.
     pub fn reset(&mut self) {
         self.hold_and_reset(if self.running { Phase::Idle } else { Phase::Stopped });
-        self.prev_t = None;
+        self.clock.reset();
     }
 
     fn hold_and_reset(&mut self, phase: Phase) {
@@ -506,17 +507,21 @@ impl HybridController {
         if !x.t.is_finite() {
             return invalid(self, format!("time {} is not finite", x.t));
         }
-        let dt = match self.prev_t {
-            Some(prev) if x.t <= prev => return Err(StepError::OutOfOrder { t: x.t, prev }),
-            Some(prev) if x.t - prev > self.cfg.stale_after => {
-                self.prev_t = Some(x.t);
+        let dt = match self.clock.check(x.t) {
+            Err(prev) => return Err(StepError::OutOfOrder { t: x.t, prev }),
+            // A gap, or the time base moved back for good (a stray stamp ahead): nothing
+            // the controller integrates may span it.
+            Ok(ClockCheck::After(dt)) if dt > self.cfg.stale_after => {
                 self.hold_and_reset(if self.running { Phase::Idle } else { Phase::Stopped });
                 return Ok(Outcome::Hold(HoldReason::Stale));
             }
-            Some(prev) => x.t - prev,
-            None => self.cfg.period,
+            Ok(ClockCheck::Resync { .. }) => {
+                self.hold_and_reset(if self.running { Phase::Idle } else { Phase::Stopped });
+                return Ok(Outcome::Hold(HoldReason::Stale));
+            }
+            Ok(ClockCheck::After(dt)) => dt,
+            Ok(ClockCheck::First) => self.cfg.period,
         };
-        self.prev_t = Some(x.t);
         if !self.running {
             if self.phase != Phase::Stopped {
                 self.hold_and_reset(Phase::Stopped);

@@ -18,6 +18,9 @@ pub struct HoldLogic {
     /// Stop id currently latched by the monitor (0: none).
     stop_id: u64,
     stop_ordered: bool,
+    /// The latch came from a PROTECTIVE_STOP SafetyState, not from an order: the monitor's
+    /// own later state may release it (see `on_safety_state`).
+    latched_by_state: bool,
     /// The ack owed to the monitor.
     pending_ack: Option<u64>,
     last_heartbeat_s: Option<f64>,
@@ -56,6 +59,7 @@ impl HoldLogic {
             command: None,
             stop_id: 0,
             stop_ordered: false,
+            latched_by_state: false,
             pending_ack: None,
             last_heartbeat_s: None,
             heartbeat_lost: false,
@@ -74,12 +78,14 @@ impl HoldLogic {
         if c.stop {
             let change = if self.stop_id != c.stop_id || !self.stop_ordered { StopChange::Stopped } else { StopChange::Unchanged };
             self.stop_ordered = true;
+            self.latched_by_state = false;
             self.stop_id = c.stop_id;
             self.pending_ack = Some(c.stop_id);
             change
         } else if c.stop_id >= self.stop_id {
             let change = if self.stop_ordered { StopChange::Reset } else { StopChange::Unchanged };
             self.stop_ordered = false;
+            self.latched_by_state = false;
             self.stop_id = c.stop_id;
             self.pending_ack = Some(c.stop_id);
             change
@@ -94,16 +100,26 @@ impl HoldLogic {
     }
 
     /// Any sample on the monitor's SafetyState stream is a heartbeat; a readable one in
-    /// protective stop also latches the stop (the order may have been lost).
+    /// protective stop also latches the stop (the order may have been lost). A stop
+    /// latched that way is released by the monitor's own word that it runs past that stop
+    /// (a RUNNING state with the same or a newer stop id): states and orders come in two
+    /// queues, so a state of a stop already reset can arrive after the reset, and with no
+    /// order behind it nothing else would ever release it (the monitor answers a reset
+    /// with "nothing to reset"). A stop latched by an order waits for a reset order.
     pub fn on_safety_state(&mut self, state: Option<&SafetyState>, now_s: f64) {
         self.last_heartbeat_s = Some(now_s);
         if let Some(st) = state {
             // Held like a lost heartbeat (until a monitor speaks again), but not a fault.
             self.monitor_left = st.last_event.as_ref().is_some_and(|e| e.cause == StopCause::Shutdown as i32);
-            if st.mode == SafetyMode::ProtectiveStop as i32 && !self.stop_ordered {
+            let stopped = st.mode == SafetyMode::ProtectiveStop as i32;
+            if stopped && !self.stop_ordered {
                 self.stop_ordered = true;
+                self.latched_by_state = true;
                 self.stop_id = st.stop_id;
                 self.pending_ack = Some(st.stop_id);
+            } else if st.mode == SafetyMode::Running as i32 && self.latched_by_state && st.stop_id >= self.stop_id {
+                self.stop_ordered = false;
+                self.latched_by_state = false;
             }
         }
     }
@@ -187,5 +203,28 @@ mod tests {
         h.on_safety_state(Some(&st), 0.0);
         let d = h.poll(0.0);
         assert!(d.hold && d.ack == Some(7), "the lost order is made up for");
+    }
+
+    #[test]
+    fn a_late_stopped_state_of_a_reset_stop_is_released_by_the_next_running_state() {
+        let stopped = |id| SafetyState { mode: SafetyMode::ProtectiveStop as i32, stop_id: id, ..Default::default() };
+        let running = |id| SafetyState { mode: SafetyMode::Running as i32, stop_id: id, ..Default::default() };
+        let mut h = HoldLogic::new(None, 0.0);
+        h.on_stop(&stop(true, 3));
+        h.on_stop(&stop(false, 3));
+        assert!(!h.poll(0.0).hold, "reset");
+        // A state queued before the reset, handled after it.
+        h.on_safety_state(Some(&stopped(3)), 0.01);
+        assert!(h.poll(0.01).hold, "a stopped state latches (its order may be lost)");
+        h.on_safety_state(Some(&running(2)), 0.02);
+        assert!(h.poll(0.02).hold, "an older running state is no release");
+        h.on_safety_state(Some(&running(3)), 0.03);
+        assert!(!h.poll(0.03).hold, "the monitor runs past stop 3");
+        // An ordered stop is released only by a reset order, whatever the states say.
+        h.on_stop(&stop(true, 4));
+        h.on_safety_state(Some(&running(4)), 0.04);
+        assert!(h.poll(0.04).hold, "an ordered stop waits for its reset");
+        h.on_stop(&stop(false, 4));
+        assert!(!h.poll(0.05).hold);
     }
 }

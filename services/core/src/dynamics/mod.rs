@@ -12,6 +12,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use crate::filter::LowPass2;
 use crate::msg::{JointState, ModelSample, Pose};
+use crate::time::ClockCheck;
 
 pub use gbt::{LearnedDynamics, LearnedMode};
 pub use rigid_body::RigidBodyDynamics;
@@ -124,7 +125,9 @@ pub struct ModelStage {
     qd_filter: Option<LowPass2>,
     qdd_filter: LowPass2,
     prev_qd: DVector<f64>,
-    prev_t: Option<f64>,
+    clock: crate::time::SourceClock,
+    /// Times the source's clock was resynced (see `SourceClock`).
+    resyncs: u64,
     qd: DVector<f64>,
     qdd_raw: DVector<f64>,
     qdd: DVector<f64>,
@@ -144,7 +147,8 @@ impl ModelStage {
             model,
             config,
             prev_qd: DVector::zeros(n),
-            prev_t: None,
+            clock: crate::time::SourceClock::default(),
+            resyncs: 0,
             qd: DVector::zeros(n),
             qdd_raw: DVector::zeros(n),
             qdd: DVector::zeros(n),
@@ -185,7 +189,13 @@ impl ModelStage {
             f.clear();
         }
         self.qdd_filter.clear();
-        self.prev_t = None;
+        self.clock.reset();
+    }
+
+    /// How many times the source's time stepped back for good and the filters started
+    /// over (a stray stamp ahead, or a clock set back).
+    pub fn clock_resyncs(&self) -> u64 {
+        self.resyncs
     }
 
     /// Computes the model terms for one joint state. A rejected state leaves the
@@ -197,19 +207,27 @@ impl ModelStage {
         if !t.is_finite() {
             return Err(StepError::NonFinite { field: "t", index: 0 });
         }
-        if let Some(prev) = self.prev_t {
-            if t <= prev {
-                return Err(StepError::Time { t, prev });
+        let dt = match self.clock.check(t) {
+            Err(prev) => return Err(StepError::Time { t, prev }),
+            Ok(ClockCheck::After(dt)) => Some(dt),
+            Ok(ClockCheck::First) => None,
+            Ok(ClockCheck::Resync { .. }) => {
+                // Nothing may span the step: the filters start over at this sample.
+                if let Some(f) = &mut self.qd_filter {
+                    f.clear();
+                }
+                self.qdd_filter.clear();
+                self.resyncs += 1;
+                None
             }
-        }
+        };
         match &mut self.qd_filter {
             Some(f) => f.step(qd, self.qd.as_mut_slice()),
             None => self.qd.copy_from_slice(qd),
         }
-        match self.prev_t {
+        match dt {
             None => self.qdd_raw.fill(0.0),
-            Some(prev) => {
-                let dt = t - prev;
+            Some(dt) => {
                 for i in 0..n {
                     self.qdd_raw[i] = (self.qd[i] - self.prev_qd[i]) / dt;
                 }
@@ -217,7 +235,6 @@ impl ModelStage {
         }
         self.qdd_filter.step(self.qdd_raw.as_slice(), self.qdd.as_mut_slice());
         self.prev_qd.copy_from(&self.qd);
-        self.prev_t = Some(t);
         self.model.compute(q, self.qd.as_slice(), self.qdd.as_slice(), &mut self.terms);
         Ok(&self.terms)
     }
@@ -260,5 +277,30 @@ impl ModelStage {
             qd_filter_lag: self.qd_lag(),
             state: Some(js),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The campaign's clock jump (docs/faults.md): one joint state stamped 1 s ahead used
+    /// to make dynamics reject every later one for that second (a stale-input stop).
+    #[test]
+    fn a_stray_stamp_ahead_costs_two_samples_and_the_filters_start_over() {
+        let robot = crate::model::Robot::load("ur5").unwrap();
+        let n = robot.model.nv;
+        let mut stage = ModelStage::new(Box::new(RigidBodyDynamics::new(&robot)), ModelStageConfig::for_rate(1000.0)).unwrap();
+        let (q, qd) = (vec![0.1; n], vec![0.2; n]);
+        for k in 0..10 {
+            stage.step(k as f64 * 1e-3, &q, &qd).unwrap();
+        }
+        stage.step(1.010, &q, &qd).unwrap();
+        assert!(matches!(stage.step(0.011, &q, &qd), Err(StepError::Time { .. })));
+        assert!(matches!(stage.step(0.012, &q, &qd), Err(StepError::Time { .. })));
+        stage.step(0.013, &q, &qd).expect("the clock resyncs to the stream");
+        assert_eq!(stage.clock_resyncs(), 1);
+        assert!(stage.qdd().iter().all(|a| *a == 0.0), "no difference spans the step: {:?}", stage.qdd());
+        stage.step(0.014, &q, &qd).unwrap();
     }
 }
