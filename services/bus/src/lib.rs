@@ -37,8 +37,14 @@ pub fn decode<M: Message + Default>(key: &str, payload: &[u8]) -> Result<M, Stri
 pub enum Qos {
     /// Samples of the data path: reliable, blocking on congestion, data priority.
     Data,
-    /// Stop orders and safety state: reliable, blocking, real-time priority, sent at once.
+    /// Stop orders and safety events: reliable, blocking, real-time priority, sent at once.
     Safety,
+    /// The safety monitor's per-sample state, its heartbeat: sent at once, one priority
+    /// below `Safety` so a stop order overtakes a queue of states, and dropped rather than
+    /// blocking on a congested link — the next state replaces it, and a slow reader (a
+    /// dashboard, a laptop) must not hold the monitor back. A drive whose link drops them
+    /// all holds on its own watchdog.
+    Heartbeat,
     /// Status and monitoring: background priority.
     Background,
 }
@@ -53,13 +59,14 @@ impl Pub {
         let (cc, prio) = match qos {
             Qos::Data => (CongestionControl::Block, Priority::DataHigh),
             Qos::Safety => (CongestionControl::Block, Priority::RealTime),
+            Qos::Heartbeat => (CongestionControl::Drop, Priority::InteractiveHigh),
             Qos::Background => (CongestionControl::Drop, Priority::Background),
         };
         let inner = session
             .declare_publisher(key.clone())
             .congestion_control(cc)
             .priority(prio)
-            .express(qos == Qos::Safety)
+            .express(matches!(qos, Qos::Safety | Qos::Heartbeat))
             .await
             .map_err(|e| anyhow::anyhow!("declaring publisher on {key}: {e}"))?;
         Ok(Pub { inner })

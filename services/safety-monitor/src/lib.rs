@@ -371,7 +371,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
     let mut out = Outputs {
         robot: config.robot.clone(),
         instance: config.instance.clone(),
-        state: Pub::declare(session, keys.safety_state(), Qos::Safety).await?,
+        state: Pub::declare(session, keys.safety_state(), Qos::Heartbeat).await?,
         stop: Pub::declare(session, keys.safety_stop(), Qos::Safety).await?,
         events: Pub::declare(session, keys.safety_events(), Qos::Safety).await?,
         status: status.clone(),
