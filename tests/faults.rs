@@ -815,7 +815,7 @@ impl Campaign {
             }
         }
         v.push(Cell {
-            row: format!("cell ({}) | PC link", self.cell_side.join(", ")),
+            row: format!("cell ({}) ↔ PC link", self.cell_side.join(", ")),
             stage: None,
             fault: Fault::Cut,
             expect: Expect::Hold(stale),
@@ -956,9 +956,8 @@ fn ms(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{x:.1}"))
 }
 
-// Not yet within CI's time or stable on a loaded 2-core host: run by hand (issue 16's
-// note, "fault campaign"): cargo test -p wrenchflow-integration --test faults -- --ignored --nocapture
-#[ignore = "the fault campaign is still being brought within CI's time; run with --ignored"]
+// ~6 minutes on a quiet 2-core host (docs/faults.md has the table it printed):
+// cargo test -p wrenchflow-integration --test faults -- --nocapture
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fault_campaign() {
     if let Err(e) = netns_available() {

@@ -897,7 +897,9 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
             report.faults.push(format!("the recorder exited during the run: {s}"));
             break;
         }
-        if now >= next_sample || source_done {
+        // Not once more at the source's end: the orderly stop and the drain that follow it
+        // allocate, and the bar is about memory while the graph runs.
+        if now >= next_sample && !source_done {
             let line = take(&running, t_s);
             let st = statuses(&session, &keys).await;
             let out: Vec<String> = st.iter().map(|(k, s)| format!("{}={}", k.split('/').next().unwrap_or(k), s.samples_out)).collect();
