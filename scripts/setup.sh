@@ -32,4 +32,9 @@ if ! "$PY" -c "import zenoh, grpc_tools, google.protobuf" 2>/dev/null; then
   "$PY" -m pip install --quiet "${PKGS[@]}" 2>/dev/null \
     || "$PY" -m pip install --quiet --break-system-packages "${PKGS[@]}"
 fi
+# The RTDE test server's check (tests/ur_rtde.rs): SDU's ur_rtde client, a wheel on PyPI.
+if ! "$PY" -c "import rtde_receive, dashboard_client" 2>/dev/null; then
+  "$PY" -m pip install --quiet "ur_rtde==1.6.*" 2>/dev/null \
+    || "$PY" -m pip install --quiet --break-system-packages "ur_rtde==1.6.*"
+fi
 echo "setup: ok"

@@ -19,3 +19,4 @@ pub mod timing;
 pub mod train;
 pub mod train_gbt;
 pub mod up;
+pub mod ur_replay;

@@ -169,6 +169,10 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         secure: Option<PathBuf>,
     },
+    /// A recording (CSV) served as a Universal Robots controller: RTDE on --port (30004)
+    /// at the recording's own rate and the dashboard server on --dashboard-port (29999);
+    /// what clients send (stop, pause, register writes) is printed.
+    UrReplay(wrenchflow::ur_replay::UrReplayArgs),
     /// Fit drive gains, friction and payload (optionally link inertias) by linear least
     /// squares on the joint-torque equation, from free-motion recordings without contact.
     Identify(wrenchflow::identify::IdentifyArgs),
@@ -422,6 +426,11 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
             wrenchflow::up::up(&g, in_process, shutdown).await?;
+        }
+        Command::UrReplay(args) => {
+            let shutdown = CancellationToken::new();
+            cancel_on_signal(shutdown.clone());
+            wrenchflow::ur_replay::serve(&args, shutdown).await?;
         }
         Command::Bench { command: Some(BenchCommand::Soak(args)), .. } => {
             let shutdown = CancellationToken::new();
