@@ -94,6 +94,10 @@ impl UrRecording {
         let refs: Vec<&[String]> = groups.iter().map(|(_, g)| g.as_slice()).collect();
         let mut blocks = table.numeric_groups(&refs).map_err(|e| anyhow::anyhow!("{e}"))?.into_iter();
         let t = blocks.next().unwrap_or_default();
+        // Playback indexes the first row: a header alone is no recording.
+        if t.is_empty() {
+            anyhow::bail!("{name}: no data rows");
+        }
         for w in t.windows(2) {
             if w[1] <= w[0] {
                 anyhow::bail!("{name}: column \"t\": {} does not increase (previous row has {})", w[1], w[0]);
@@ -379,6 +383,9 @@ mod tests {
         let t = CsvTable::parse("seven.csv", b"t,q_1,q_2,q_3,q_4,q_5,q_6,q_7\n0,0,0,0,0,0,0,0\n").unwrap();
         let e = UrRecording::from_table(&t).err().unwrap().to_string();
         assert!(e.contains("a UR has 6 joints"), "{e}");
+        let t = CsvTable::parse("empty.csv", b"t,q_1,q_2,q_3,q_4,q_5,q_6\n").unwrap();
+        let e = UrRecording::from_table(&t).err().unwrap().to_string();
+        assert_eq!(e, "empty.csv: no data rows");
     }
 
     #[test]
