@@ -15,17 +15,7 @@ use wrenchflow_integration::*;
 use wrenchflow_offline::drive::csv_table::{family_names, CsvTable};
 
 fn python_with_ur_rtde() -> String {
-    let py = std::env::var("WRENCHFLOW_PYTHON").unwrap_or_else(|_| "python3".to_string());
-    let out = Command::new(&py)
-        .args(["-c", "import rtde_receive, dashboard_client"])
-        .output()
-        .unwrap_or_else(|e| panic!("{py} not runnable ({e}): install Python 3 or set WRENCHFLOW_PYTHON"));
-    assert!(
-        out.status.success(),
-        "{py} lacks ur_rtde — run scripts/setup.sh (pip install 'ur_rtde==1.6.*'): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    py
+    wrenchflow_integration::monitoring::python_with("rtde_receive, dashboard_client", "ur_rtde", "ur_rtde==1.6.*")
 }
 
 struct Server {

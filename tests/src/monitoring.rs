@@ -327,14 +327,20 @@ fn find_header_end(raw: &[u8]) -> Option<usize> {
 /// The Python interpreter for the example (`WRENCHFLOW_PYTHON`, else `python3`), checked
 /// to have the Zenoh client and grpcio-tools; the panic says how to install them.
 pub fn python_with_packages() -> String {
+    python_with("zenoh, grpc_tools, google.protobuf", "the example's packages", "eclipse-zenoh==1.10.*' protobuf 'grpcio-tools")
+}
+
+/// The Python interpreter (`WRENCHFLOW_PYTHON`, else `python3`), checked to import
+/// `modules`; the panic names `what` is missing and the pip line (`pip`) setup.sh runs.
+pub fn python_with(modules: &str, what: &str, pip: &str) -> String {
     let py = std::env::var("WRENCHFLOW_PYTHON").unwrap_or_else(|_| "python3".to_string());
     let out = Command::new(&py)
-        .args(["-c", "import zenoh, grpc_tools, google.protobuf; print(zenoh.__name__)"])
+        .args(["-c", &format!("import {modules}")])
         .output()
         .unwrap_or_else(|e| panic!("{py} not runnable ({e}): install Python 3 or set WRENCHFLOW_PYTHON"));
     assert!(
         out.status.success(),
-        "{py} lacks the example's packages — run scripts/setup.sh (pip install 'eclipse-zenoh==1.10.*' protobuf grpcio-tools): {}",
+        "{py} lacks {what} — run scripts/setup.sh (pip install '{pip}'): {}",
         String::from_utf8_lossy(&out.stderr)
     );
     py
