@@ -11,6 +11,8 @@ use wrenchflow_bus::ZenohArgs;
 
 pub mod faults;
 pub mod monitoring;
+pub mod up;
+pub mod ur;
 
 /// The workspace root (this crate lives in `tests/`).
 pub fn workspace_root() -> PathBuf {

@@ -50,7 +50,7 @@ pub fn grant(identity: &str) -> Option<Grant> {
         ..Default::default()
     };
     Some(match identity {
-        stage::DRIVE_BRIDGE => g(&["joint_state", "truth", "safety/ack", "source/end"], &[], stage::DRIVE_BRIDGE),
+        stage::DRIVE_BRIDGE => g(&["joint_state", "truth", "safety/ack", "source/end", "drive/fault"], &[], stage::DRIVE_BRIDGE),
         stage::DYNAMICS => g(&["model"], &[], stage::DYNAMICS),
         stage::ESTIMATOR => g(&["ext_torque/*"], &[], stage::ESTIMATOR),
         stage::WRENCH_MAPPER => g(&["wrench", "wrench/*", "config/active_estimator"], &["config/active_estimator"], stage::WRENCH_MAPPER),

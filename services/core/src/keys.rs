@@ -50,6 +50,10 @@ impl Keys {
     pub fn source_end(&self) -> String {
         self.k("source/end")
     }
+    /// The drive bridge's reports of its drive's faults (`SafetyEvent`, cause DRIVE_FAULT).
+    pub fn drive_fault(&self) -> String {
+        self.k("drive/fault")
+    }
     pub fn safety_ack(&self) -> String {
         self.k("safety/ack")
     }
@@ -142,6 +146,7 @@ pub fn schema_for_key(key: &str) -> Option<&'static str> {
         (_, "safety/stop") => "wrenchflow.v1.StopCommand",
         (_, "safety/ack") => "wrenchflow.v1.StopAck",
         (_, "source/end") => "wrenchflow.v1.SourceEnd",
+        (_, "drive/fault") => "wrenchflow.v1.SafetyEvent",
         (_, "safety/events") => "wrenchflow.v1.SafetyState",
         (_, "cmd/joint") => "wrenchflow.v1.JointCommand",
         ("status", _) => "wrenchflow.v1.Status",
@@ -162,6 +167,7 @@ mod schema_tests {
         assert_eq!(schema_for_key(&k.status("dynamics", "main")), Some("wrenchflow.v1.Status"));
         assert_eq!(schema_for_key(&k.swap()), Some("wrenchflow.v1.ActiveEstimator"));
         assert_eq!(schema_for_key(&k.source_end()), Some("wrenchflow.v1.SourceEnd"));
+        assert_eq!(schema_for_key(&k.drive_fault()), Some("wrenchflow.v1.SafetyEvent"));
         assert_eq!(schema_for_key("other/x"), None);
     }
 }

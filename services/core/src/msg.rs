@@ -18,7 +18,7 @@ macro_rules! names {
     ($($t:ident),*) => { $(impl MessageName for $t { const NAME: &'static str = concat!("wrenchflow.v1.", stringify!($t)); })* };
 }
 names!(JointState, Truth, ModelSample, ExternalTorque, Wrench, SafetyState, StopCommand, StopAck, JointCommand, Status);
-names!(ActiveEstimator, SourceEnd);
+names!(ActiveEstimator, SourceEnd, SafetyEvent);
 
 /// A sample of a data stream: it carries the source's [`Header`] (seq, time, trace).
 pub trait Headed {

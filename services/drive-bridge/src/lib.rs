@@ -9,10 +9,11 @@ pub use args::BridgeArgs;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use wrenchflow_bus::StatusHandle;
 use wrenchflow_bus::{decode, subscribe, CancellationToken, Node, Pub, Qos, Service};
-use wrenchflow_core::drive::{DriveSample, DriveSource, HoldLogic, StopChange};
+use wrenchflow_core::drive::{DriveError, DriveSample, DriveSource, DriveStopper, HoldLogic, StopChange};
 use wrenchflow_core::keys::stage;
-use wrenchflow_core::msg::{self, Header, JointCommand, SafetyState, SourceEnd, StopAck, StopCause, StopCommand};
+use wrenchflow_core::msg::{self, Header, JointCommand, SafetyEvent, SafetyState, SourceEnd, StopAck, StopCause, StopCommand};
 use wrenchflow_core::stage::{Stage, StageContext, StageError};
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
@@ -117,6 +118,62 @@ fn lock(s: &Mutex<HoldLogic>) -> std::sync::MutexGuard<'_, HoldLogic> {
     s.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Stops the arm through the drive's own stop path at once (off the async workers: it
+/// writes to sockets), and logs how long after the monitor's decision the command left.
+async fn stop_arm(stopper: Arc<dyn DriveStopper>, why: String, decided_ns: Option<u64>, status: StatusHandle) {
+    let r = tokio::task::spawn_blocking(move || {
+        let r = stopper.stop(&why);
+        (r, now_ns())
+    })
+    .await;
+    match r {
+        Ok((Ok(sent), at)) => match decided_ns.filter(|&d| d > 0 && d <= at) {
+            Some(d) => {
+                let ms = (at - d) as f64 * 1e-6;
+                tracing::info!(after_decision_ms = ms, "arm stopped through its controller {ms:.2} ms after the monitor's decision: {sent}")
+            }
+            None => tracing::info!("arm stopped through its controller: {sent}"),
+        },
+        Ok((Err(e), _)) => {
+            tracing::error!("stopping the arm through its controller: {e}");
+            status.error(format!("stopping the arm: {e}"));
+        }
+        Err(e) => status.error(format!("stopping the arm: {e}")),
+    }
+}
+
+/// Runs `f` on the source: on a blocking thread for a live drive, in place otherwise.
+async fn on_source<R: Send + 'static>(
+    live: bool,
+    mut source: Box<dyn DriveSource>,
+    mut sample: DriveSample,
+    f: impl FnOnce(&mut dyn DriveSource, &mut DriveSample) -> R + Send + 'static,
+) -> anyhow::Result<(Box<dyn DriveSource>, DriveSample, R)> {
+    if !live {
+        let r = f(source.as_mut(), &mut sample);
+        return Ok((source, sample, r));
+    }
+    tokio::task::spawn_blocking(move || {
+        let r = f(source.as_mut(), &mut sample);
+        (source, sample, r)
+    })
+    .await
+    .map_err(|e| anyhow::anyhow!("drive source: {e}"))
+}
+
+/// Latches a drive fault; the report to the monitor when this latched it (once per latch:
+/// a fault that goes on is not repeated, one that is still there after a reset is).
+fn drive_fault(hold: &Mutex<HoldLogic>, why: &str, seq: u64) -> Option<SafetyEvent> {
+    lock(hold).on_drive_fault().then(|| SafetyEvent {
+        time_ns: now_ns(),
+        cause: StopCause::DriveFault as i32,
+        detail: why.to_string(),
+        values: Vec::new(),
+        seq,
+        stop_id: 0,
+    })
+}
+
 /// Runs the bridge until the source ends (and `looping` is off) or `shutdown`.
 async fn bridge(
     node: Node,
@@ -172,12 +229,15 @@ async fn bridge(
         });
     }
 
+    // A live drive's own stop path, taken from the tasks below the moment a stop latches.
+    let stopper = source.stopper();
     // Stop orders: latch the hold, owe an ack. A reset (stop=false) releases it.
     let stop_sub = subscribe(session, keys.safety_stop()).await?;
     {
         let hold = hold.clone();
         let status = status.clone();
         let shutdown = shutdown.clone();
+        let stopper = stopper.clone();
         tokio::spawn(async move {
             loop {
                 let s = tokio::select! { _ = shutdown.cancelled() => break, s = stop_sub.recv_async() => s };
@@ -186,15 +246,25 @@ async fn bridge(
                     Err(e) => {
                         status.reject("malformed", e);
                         lock(&hold).on_unreadable_stop();
-                    }
-                    Ok(c) => match lock(&hold).on_stop(&c) {
-                        StopChange::Stopped if wrenchflow_core::safety::is_orderly_end(c.cause()) => {
-                            tracing::info!(stop_id = c.stop_id, detail = %c.detail, "holding: {}", c.detail)
+                        if let Some(st) = &stopper {
+                            stop_arm(st.clone(), "an unreadable stop order".into(), None, status.clone()).await;
                         }
-                        StopChange::Stopped => tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered"),
-                        StopChange::Reset => tracing::info!(stop_id = c.stop_id, "protective stop reset"),
-                        StopChange::Unchanged => {}
-                    },
+                    }
+                    Ok(c) => {
+                        let change = lock(&hold).on_stop(&c);
+                        match change {
+                            StopChange::Stopped if wrenchflow_core::safety::is_orderly_end(c.cause()) => {
+                                tracing::info!(stop_id = c.stop_id, detail = %c.detail, "holding: {}", c.detail)
+                            }
+                            StopChange::Stopped => tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered"),
+                            StopChange::Reset => tracing::info!(stop_id = c.stop_id, "protective stop reset"),
+                            StopChange::Unchanged => {}
+                        }
+                        if let (StopChange::Stopped, Some(st)) = (change, &stopper) {
+                            let why = format!("wrenchflow stop {}: {}", c.stop_id, c.detail);
+                            stop_arm(st.clone(), why, Some(c.time_ns), status.clone()).await;
+                        }
+                    }
                 }
             }
         });
@@ -206,6 +276,7 @@ async fn bridge(
         let hold = hold.clone();
         let status = status.clone();
         let shutdown = shutdown.clone();
+        let stopper = stopper.clone();
         tokio::spawn(async move {
             loop {
                 let s = tokio::select! { _ = shutdown.cancelled() => break, s = state_sub.recv_async() => s };
@@ -214,7 +285,16 @@ async fn bridge(
                 // and counted, and cannot latch or release a stop.
                 let st =
                     decode::<SafetyState>(s.key_expr().as_str(), &s.payload().to_bytes()).map_err(|e| status.reject("malformed", e)).ok();
-                lock(&hold).on_safety_state(st.as_ref(), mono());
+                let latched_now = {
+                    let mut h = lock(&hold);
+                    let before = h.latched();
+                    h.on_safety_state(st.as_ref(), mono());
+                    !before && h.latched()
+                };
+                if let (true, Some(stopper), Some(st)) = (latched_now, &stopper, &st) {
+                    let why = format!("wrenchflow stop {} (the monitor's state)", st.stop_id);
+                    stop_arm(stopper.clone(), why, st.last_event.as_ref().map(|e| e.time_ns), status.clone()).await;
+                }
             }
         });
     }
@@ -228,6 +308,8 @@ async fn bridge(
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
 
+    let mut fault_pub = Pub::declare(session, keys.drive_fault(), Qos::Safety).await?;
+    let live = source.live();
     let mut sample = DriveSample::with_joints(n);
     let mut seq: u64 = 0;
     let mut published: u64 = 0;
@@ -235,11 +317,15 @@ async fn bridge(
     let start_wall = Instant::now();
     let mut t0: Option<f64> = None;
     let mut t_offset = 0.0; // keeps the pacing time increasing across loops
-                            // +1 per loop: the next stages forget their state at the wrap. A run of its own from
-                            // the start (the wall clock's ms), so a restarted bridge, counting from seq 1 again, is
-                            // a new run to the stages and not a stream of old samples.
+                            // +1 per loop and per recovery of a live drive: the next stages forget their state at
+                            // the wrap. A run of its own from the start (the wall clock's ms), so a restarted
+                            // bridge, counting from seq 1 again, is a new run to the stages and not a stream of
+                            // old samples.
     let mut epoch: u32 = (now_ns() / 1_000_000) as u32;
     let mut last_rel = 0.0;
+    // A live drive's fault in progress (its text), and whether the controller holds.
+    let mut faulted: Option<String> = None;
+    let mut controller_hold: Option<String> = None;
 
     loop {
         if shutdown.is_cancelled() {
@@ -251,17 +337,26 @@ async fn bridge(
             tracing::error!("safety monitor heartbeat lost: holding position");
             status.error("safety monitor heartbeat lost");
         }
-        if d.hold != holding {
-            source.set_hold(d.hold);
-            holding = d.hold;
-        }
-        if let Some((q, qd)) = d.command {
-            if let Err(e) = source.command(&q, &qd) {
-                status.reject("bad_command", e.to_string());
-            }
-        }
+        let (hold_now, command) = (d.hold, d.command);
         let ack = d.ack;
-        match source.next_sample(&mut sample) {
+        // One step of the source: hold, command, next sample. A live drive's calls block on
+        // its sockets (the next package, a stop), so they run off the async workers; a
+        // shutdown waits for the step (at most the drive's deadline or connect timeout).
+        let was_holding = holding;
+        let (src, smp, (cmd_err, step)) = on_source(live, source, sample, move |src, smp| {
+            if hold_now != was_holding {
+                src.set_hold(hold_now);
+            }
+            let cmd_err = command.and_then(|(q, qd)| src.command(&q, &qd).err());
+            (cmd_err, src.next_sample(smp))
+        })
+        .await?;
+        (source, sample) = (src, smp);
+        holding = hold_now;
+        if let Some(e) = cmd_err {
+            status.reject("bad_command", e.to_string());
+        }
+        match step {
             Ok(true) => {}
             Ok(false) => {
                 if config.looping {
@@ -273,13 +368,48 @@ async fn bridge(
                 }
                 break;
             }
+            Err(DriveError::Fault(why)) => {
+                status.reject("drive_fault", why.clone());
+                if faulted.as_deref() != Some(why.as_str()) {
+                    tracing::error!("drive fault: {why}: holding");
+                }
+                let ev = drive_fault(&hold, &why, seq);
+                if let Some(ev) = ev {
+                    status.error(format!("drive fault: {why}"));
+                    fault_pub.put(&ev).await?;
+                }
+                faulted = Some(why);
+                continue;
+            }
             Err(e) => {
                 status.error(e.to_string());
                 return Err(anyhow::anyhow!("drive source: {e}"));
             }
         }
+        if let Some(why) = faulted.take() {
+            // The drive is back: a new run for the stages (its clock may have restarted).
+            tracing::info!(epoch = epoch.wrapping_add(1), "drive back after \"{why}\"; held until a reset");
+            epoch = epoch.wrapping_add(1);
+            // The stream's time goes on from where it stopped, so --duration counts the
+            // samples delivered, whatever the controller's clock did meanwhile.
+            t_offset = last_rel + source.period();
+            t0 = None;
+        }
+        if sample.drive_hold != controller_hold {
+            match &sample.drive_hold {
+                Some(why) => tracing::warn!("the controller holds: {why}"),
+                None => tracing::info!("the controller runs again; held until a reset"),
+            }
+            controller_hold.clone_from(&sample.drive_hold);
+        }
+        if let Some(why) = &sample.drive_hold {
+            if let Some(ev) = drive_fault(&hold, why, seq + 1) {
+                status.error(format!("drive fault: {why}"));
+                fault_pub.put(&ev).await?;
+            }
+        }
 
-        // Pace against the source's time base.
+        // Pace against the source's time base (a live drive paces itself).
         let t_src = sample.t;
         let t_rel = match t0 {
             None => {
@@ -295,7 +425,7 @@ async fn bridge(
                 break;
             }
         }
-        if let Pacing::Realtime { speed } = config.pacing {
+        if let (Pacing::Realtime { speed }, false) = (config.pacing, live) {
             let due = start_wall + Duration::from_secs_f64((t_rel / speed.max(1e-9)).max(0.0));
             let now = Instant::now();
             if due > now {

@@ -335,17 +335,7 @@ fn empty_header_only_missing_and_garbage_files_fail_without_panic() {
 /// Turns drive samples into the bridge's messages, the way the drive bridge does.
 fn to_messages(robot: &str, seq: u64, s: &DriveSample) -> (msg::JointState, Option<msg::Truth>) {
     let header = msg::Header::source(robot, seq, 1_700_000_000_000_000_000 + seq * 1_000_000, s.t);
-    let js = msg::JointState {
-        header: Some(header.clone()),
-        q: s.q.clone(),
-        qd: s.qd.clone(),
-        tau: s.tau.clone(),
-        current: s.current.clone(),
-        q_cmd: s.q_cmd.clone(),
-        qd_cmd: s.qd_cmd.clone(),
-        torque_source: s.torque_source as i32,
-        holding: false,
-    };
+    let js = s.to_joint_state(header.clone(), false);
     let truth = s.truth.as_ref().map(|t| msg::Truth {
         header: Some(header),
         wrench: t.wrench.map(|w| w.to_vec()).unwrap_or_default(),

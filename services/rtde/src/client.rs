@@ -54,30 +54,10 @@ impl RtdeClient {
         inputs: &[&[&str]],
         timeout: Duration,
     ) -> Result<RtdeClient, ClientError> {
-        let io = |source| ClientError::Io { addr: addr.to_string(), source };
-        let sock =
-            addr.to_socket_addrs().map_err(io)?.next().ok_or_else(|| ClientError::refused(addr, "the address resolves to nothing"))?;
-        let stream = TcpStream::connect_timeout(&sock, timeout).map_err(io)?;
-        stream.set_read_timeout(Some(timeout)).map_err(io)?;
-        stream.set_write_timeout(Some(timeout)).map_err(io)?;
+        let mut c = RtdeClient::open(addr, timeout)?;
         // One package per write, at 500 Hz: no Nagle delay.
-        stream.set_nodelay(true).map_err(io)?;
-        let mut c = RtdeClient {
-            addr: addr.to_string(),
-            stream,
-            buf: Vec::new(),
-            version: ControllerVersion { major: 0, minor: 0, bugfix: 0, build: 0 },
-            output: Recipe { id: 0, names: Vec::new(), types: Vec::new() },
-            inputs: Vec::new(),
-            messages: Vec::new(),
-        };
-        match c.request(Package::ProtocolVersionRequest(2))? {
-            Package::ProtocolVersionReply(true) => {}
-            _ => return Err(ClientError::refused(addr, "the controller does not speak RTDE protocol version 2")),
-        }
-        if let Package::UrControlVersion { major, minor, bugfix, build } = c.request(Package::UrControlVersionRequest)? {
-            c.version = ControllerVersion { major, minor, bugfix, build };
-        }
+        c.stream.set_nodelay(true).map_err(|source| ClientError::Io { addr: addr.to_string(), source })?;
+        c.version = c.negotiate()?;
         let frequency = frequency.unwrap_or_else(|| c.version.max_frequency());
         let names: Vec<String> = outputs.iter().map(|s| s.to_string()).collect();
         match c.request(Package::SetupOutputs { frequency, names: names.clone() })? {
@@ -99,6 +79,47 @@ impl RtdeClient {
             Package::StartReply(true) => Ok(c),
             _ => Err(ClientError::refused(addr, "the controller refused to start the stream")),
         }
+    }
+
+    /// The controller's version, asked on a connection of its own that streams nothing.
+    pub fn controller_version(addr: &str, timeout: Duration) -> Result<ControllerVersion, ClientError> {
+        RtdeClient::open(addr, timeout)?.negotiate()
+    }
+
+    /// A connection before the handshake; `timeout` bounds the connect and every read.
+    fn open(addr: &str, timeout: Duration) -> Result<RtdeClient, ClientError> {
+        let io = |source| ClientError::Io { addr: addr.to_string(), source };
+        let sock =
+            addr.to_socket_addrs().map_err(io)?.next().ok_or_else(|| ClientError::refused(addr, "the address resolves to nothing"))?;
+        let stream = TcpStream::connect_timeout(&sock, timeout).map_err(io)?;
+        stream.set_read_timeout(Some(timeout)).map_err(io)?;
+        stream.set_write_timeout(Some(timeout)).map_err(io)?;
+        Ok(RtdeClient {
+            addr: addr.to_string(),
+            stream,
+            buf: Vec::new(),
+            version: ControllerVersion { major: 0, minor: 0, bugfix: 0, build: 0 },
+            output: Recipe { id: 0, names: Vec::new(), types: Vec::new() },
+            inputs: Vec::new(),
+            messages: Vec::new(),
+        })
+    }
+
+    /// Protocol version 2, then the controller's version.
+    fn negotiate(&mut self) -> Result<ControllerVersion, ClientError> {
+        match self.request(Package::ProtocolVersionRequest(2))? {
+            Package::ProtocolVersionReply(true) => {}
+            _ => return Err(ClientError::refused(&self.addr, "the controller does not speak RTDE protocol version 2")),
+        }
+        match self.request(Package::UrControlVersionRequest)? {
+            Package::UrControlVersion { major, minor, bugfix, build } => Ok(ControllerVersion { major, minor, bugfix, build }),
+            other => Err(self.unexpected("the version request", &other)),
+        }
+    }
+
+    /// How long `next_values` waits for a package (the connect's `timeout` until set).
+    pub fn set_read_timeout(&self, timeout: Duration) -> Result<(), ClientError> {
+        self.stream.set_read_timeout(Some(timeout)).map_err(|source| ClientError::Io { addr: self.addr.clone(), source })
     }
 
     pub fn version(&self) -> ControllerVersion {
@@ -141,6 +162,14 @@ impl RtdeClient {
         let payload = r.encode(values).map_err(|e| ClientError::Protocol { addr: self.addr.clone(), source: e })?;
         let id = r.id;
         self.send(&Package::Data { recipe_id: id, payload })
+    }
+
+    /// A second handle on the connection that writes input recipe `recipe` from another
+    /// thread (the stop path), while this one keeps reading.
+    pub fn input_writer(&self, recipe: usize) -> Result<InputWriter, ClientError> {
+        let r = self.inputs.get(recipe).ok_or_else(|| ClientError::refused(&self.addr, format!("no input recipe {recipe}")))?;
+        let stream = self.stream.try_clone().map_err(|source| ClientError::Io { addr: self.addr.clone(), source })?;
+        Ok(InputWriter { addr: self.addr.clone(), stream, recipe: r.clone() })
     }
 
     /// Asks the controller to pause the stream (the reply comes among the data).
@@ -195,6 +224,28 @@ impl RtdeClient {
             }
             self.buf.extend_from_slice(&chunk[..n]);
         }
+    }
+}
+
+/// Writes one input recipe on a connection another thread reads (`RtdeClient::input_writer`).
+pub struct InputWriter {
+    addr: String,
+    stream: TcpStream,
+    recipe: Recipe,
+}
+
+impl InputWriter {
+    pub fn recipe(&self) -> &Recipe {
+        &self.recipe
+    }
+
+    /// One data package of the recipe's values, in its order, as one write.
+    pub fn send(&mut self, values: &[Value]) -> Result<(), ClientError> {
+        let payload = self.recipe.encode(values).map_err(|source| ClientError::Protocol { addr: self.addr.clone(), source })?;
+        let bytes = Package::Data { recipe_id: self.recipe.id, payload }
+            .encode()
+            .map_err(|source| ClientError::Protocol { addr: self.addr.clone(), source })?;
+        self.stream.write_all(&bytes).map_err(|source| ClientError::Io { addr: self.addr.clone(), source })
     }
 }
 

@@ -2,11 +2,13 @@
 //! describes it: the package codec ([`protocol`]), the controller's variables and their
 //! types ([`catalog`]), recipes that turn a data package into values and back
 //! ([`recipe`]), the controller's side of a connection ([`session`], pure: bytes in,
-//! bytes out) and a blocking client ([`client`], what the drive bridge's synchronous
-//! source needs).
+//! bytes out), a blocking client ([`client`], [`dashboard`]) and the arm as the drive
+//! bridge's source ([`drive`]).
 
 pub mod catalog;
 pub mod client;
+pub mod dashboard;
+pub mod drive;
 pub mod protocol;
 pub mod recipe;
 pub mod session;

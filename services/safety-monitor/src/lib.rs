@@ -382,6 +382,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
     let ext_sub = subscribe(session, keys.ext_torque_all()).await?;
     let ack_sub = subscribe(session, keys.safety_ack()).await?;
     let end_sub = subscribe(session, keys.source_end()).await?;
+    let fault_sub = subscribe(session, keys.drive_fault()).await?;
     // The wrench mapper's swaps, fail-overs and losses of the active estimator.
     let active_sub = subscribe(session, keys.swap()).await?;
     // History: stages that were up before the monitor are reported at once.
@@ -462,6 +463,16 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
                     Ok(end) => match mon.on_source_end(&end, clock()) {
                         Some(ev) => out.event(&mon, ev).await?,
                         None => tracing::info!(last_seq = end.last_seq, "the source ended ({}); a stop is latched already", end.detail),
+                    },
+                }
+            }
+            s = fault_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                match decode::<SafetyEvent>(s.key_expr().as_str(), &s.payload().to_bytes()) {
+                    Err(e) => status.reject("malformed", e),
+                    Ok(f) => match mon.on_drive_fault(&f, clock()) {
+                        Some(ev) => out.event(&mon, ev).await?,
+                        None => tracing::warn!(seq = f.seq, "drive fault while stopped already: {}", f.detail),
                     },
                 }
             }

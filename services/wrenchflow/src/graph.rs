@@ -31,7 +31,7 @@ pub struct Graph {
     /// connects to) and one listening port per stage after it.
     #[serde(default = "default_port")]
     pub base_port: u16,
-    /// The source: `sim = "SCENARIO"` or `replay = "FILE"`, pacing, watchdog.
+    /// The source: `sim = "SCENARIO"`, `replay = "FILE"` or `rtde = "HOST"`, pacing, watchdog.
     pub drive_bridge: BridgeArgs,
     #[serde(default)]
     pub dynamics: DynamicsStageArgs,
@@ -202,8 +202,9 @@ impl Graph {
 
     /// What one graph must be: a source, unique estimator ids, an active one among them.
     pub fn check(&self) -> anyhow::Result<()> {
-        if self.drive_bridge.sim.is_none() == self.drive_bridge.replay.is_none() {
-            anyhow::bail!("[drive_bridge]: give exactly one of sim = \"SCENARIO\" or replay = \"FILE\"");
+        let b = &self.drive_bridge;
+        if [b.sim.is_some(), b.replay.is_some(), b.rtde.is_some()].iter().filter(|&&x| x).count() != 1 {
+            anyhow::bail!("[drive_bridge]: give exactly one of sim = \"SCENARIO\", replay = \"FILE\" or rtde = \"HOST\"");
         }
         if self.estimators.is_empty() {
             anyhow::bail!("[[estimator]]: a graph needs at least one estimator");

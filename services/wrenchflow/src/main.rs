@@ -82,8 +82,20 @@ enum Command {
         #[command(flatten)]
         pipeline: wrenchflow::estimate::PipelineArgs,
         /// Recording to replay through the graph.
-        #[arg(long)]
-        replay: PathBuf,
+        #[arg(long, required_unless_present = "rtde", conflicts_with = "rtde")]
+        replay: Option<PathBuf>,
+        /// A Universal Robots controller over RTDE instead of a recording (docs/ur.md).
+        #[arg(long, value_name = "HOST[:PORT]", requires = "duration")]
+        rtde: Option<String>,
+        /// The controller's dashboard server [default: the RTDE host, port 29999].
+        #[arg(long, value_name = "HOST[:PORT]", requires = "rtde")]
+        rtde_dashboard: Option<String>,
+        /// RTDE stream frequency [default: the controller's maximum].
+        #[arg(long, value_name = "HZ", requires = "rtde")]
+        rtde_frequency: Option<f64>,
+        /// Seconds of the live stream to estimate (--rtde).
+        #[arg(long, value_name = "SECONDS", requires = "rtde")]
+        duration: Option<f64>,
         #[arg(short = 'o', long)]
         output: PathBuf,
         /// Replay speed factor.
@@ -389,7 +401,21 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 std::process::exit(1);
             }
         }
-        Command::Run { robot: robot_args, pipeline, replay, output, speed, fast, port, in_process, with_controller } => {
+        Command::Run {
+            robot: robot_args,
+            pipeline,
+            replay,
+            rtde,
+            rtde_dashboard,
+            rtde_frequency,
+            duration,
+            output,
+            speed,
+            fast,
+            port,
+            in_process,
+            with_controller,
+        } => {
             let robot = robot_args.load()?;
             let opts = wrenchflow::run::RunOptions {
                 speed,
@@ -399,7 +425,14 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 timeout: Duration::from_secs(3600),
                 in_process,
             };
-            let outcome = wrenchflow::run::run(&robot_args, &robot, &pipeline, &replay, &opts).await?;
+            let outcome = match replay {
+                Some(replay) => wrenchflow::run::run(&robot_args, &robot, &pipeline, &replay, &opts).await?,
+                None => {
+                    let bridge =
+                        wrenchflow_drive_bridge::BridgeArgs { rtde, rtde_dashboard, rtde_frequency, duration, ..Default::default() };
+                    wrenchflow::run::run_live(&robot_args, &robot, &pipeline, bridge, &opts).await?
+                }
+            };
             wrenchflow::estimate::write(&output, &outcome)?;
             eprintln!("wrote {} rows to {} ({} rejected)", outcome.rows.len(), output.display(), outcome.rejected.len());
         }

@@ -42,6 +42,18 @@ pub async fn run(
 /// The graph `run` starts for these flags: the replay, one dynamics stage, one estimator
 /// per `PipelineArgs` (the first active), the mapper with their wrench prior.
 pub fn graph_for(robot_args: &RobotArgs, all_args: &[PipelineArgs], input: &Path, rate: f64, opts: &RunOptions) -> anyhow::Result<Graph> {
+    let bridge = BridgeArgs { replay: Some(input.to_path_buf()), speed: opts.speed, fast: opts.fast, ..Default::default() };
+    graph_with(robot_args, all_args, bridge, rate, opts)
+}
+
+/// As [`graph_for`] with any source: `bridge` is the drive bridge's flags.
+pub fn graph_with(
+    robot_args: &RobotArgs,
+    all_args: &[PipelineArgs],
+    bridge: BridgeArgs,
+    rate: f64,
+    opts: &RunOptions,
+) -> anyhow::Result<Graph> {
     let Some(args) = all_args.first() else { anyhow::bail!("run: no estimator") };
     for (k, a) in all_args.iter().enumerate() {
         if a.rate != args.rate || a.dynamics != args.dynamics {
@@ -60,7 +72,6 @@ pub fn graph_for(robot_args: &RobotArgs, all_args: &[PipelineArgs], input: &Path
             anyhow::bail!("run: estimator {} appears twice", a.estimator.estimator);
         }
     }
-    let bridge = BridgeArgs { replay: Some(input.to_path_buf()), speed: opts.speed, fast: opts.fast, ..Default::default() };
     let mut g = Graph::new(robot_args.clone(), bridge);
     g.base_port = opts.base_port;
     g.dynamics.dynamics = args.dynamics.clone();
@@ -93,17 +104,59 @@ pub async fn run_many(
     let rate = args.rate.nominal(&source);
     drop(source);
     let graph = graph_for(robot_args, all_args, input, rate, opts)?;
+    collect(robot, &graph, &args.estimator.estimator, Some(expected), opts).await
+}
 
+/// `run` on a live drive (`bridge` has `--rtde`, and `--duration` to end): the same graph
+/// and output, until the bridge's source ends; the number of samples is the bridge's own
+/// count (its `source/end`). The rate is `--rate`, else `--rtde-frequency`, else the
+/// controller's maximum.
+pub async fn run_live(
+    robot_args: &RobotArgs,
+    robot: &Robot,
+    args: &PipelineArgs,
+    bridge: BridgeArgs,
+    opts: &RunOptions,
+) -> anyhow::Result<EstimateOutcome> {
+    let Some(host) = bridge.rtde.clone() else { anyhow::bail!("run: a live source needs --rtde HOST") };
+    if bridge.duration.is_none() {
+        anyhow::bail!("run --rtde: give --duration SECONDS (a live arm does not end by itself)");
+    }
+    let rate = match (args.rate.rate, bridge.rtde_frequency) {
+        (Some(r), _) | (None, Some(r)) => r,
+        (None, None) => {
+            let addr = if host.contains(':') { host.clone() } else { format!("{host}:{}", wrenchflow_rtde::RTDE_PORT) };
+            let v = wrenchflow_rtde::client::RtdeClient::controller_version(&addr, Duration::from_secs(2))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            v.max_frequency()
+        }
+    };
+    let graph = graph_with(robot_args, std::slice::from_ref(args), bridge, rate, opts)?;
+    let mut all = collect(robot, &graph, &args.estimator.estimator, None, opts).await?;
+    all.pop().ok_or_else(|| anyhow::anyhow!("no estimator ran"))
+}
+
+/// Starts `graph` and collects every estimator's wrench until `expected` samples (None:
+/// the count in the bridge's `source/end`) or the source has ended and the graph drained.
+async fn collect(
+    robot: &Robot,
+    graph: &Graph,
+    active: &str,
+    mut expected: Option<usize>,
+    opts: &RunOptions,
+) -> anyhow::Result<Vec<EstimateOutcome>> {
+    let wire = graph.robot.wire_name(robot);
     let session = wrenchflow_bus::open_session(&graph.hub_args()).await?;
     let keys = wrenchflow_core::keys::Keys::new(&wire);
     // `wrench/**` also matches `wrench` itself: the active and every shadow.
     let active_key = keys.wrench();
     let shadow_prefix = keys.wrench_shadow("");
     let sub = wrenchflow_bus::subscribe(&session, format!("{active_key}/**")).await?;
+    let end_sub = wrenchflow_bus::subscribe(&session, keys.source_end()).await?;
     // The bridge waits for this token too, so the first sample is not missed here.
     let _token = session.liveliness().declare_token(keys.alive("collector", "run")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let wait = [keys.alive("collector", "*")];
-    let mut running = Running::start(&graph, &session, &wait, opts.in_process, &[])?;
+    let mut running = Running::start(graph, &session, &wait, opts.in_process, &[])?;
 
     struct Collected {
         id: String,
@@ -117,7 +170,7 @@ pub async fn run_many(
         .map(|e| Collected {
             id: e.id(),
             detector: CollisionDetector::new(CollisionRule::default()),
-            rows: Vec::with_capacity(expected),
+            rows: Vec::with_capacity(expected.unwrap_or(0)),
             rejected: Vec::new(),
         })
         .collect();
@@ -125,12 +178,22 @@ pub async fn run_many(
     let started = Instant::now();
     let mut source_done_at: Option<Instant> = None;
     loop {
-        if per.iter().all(|c| c.rows.len() + c.rejected.len() >= expected) {
-            break;
+        if let Ok(Some(s)) = end_sub.try_recv() {
+            match wrenchflow_bus::decode::<wrenchflow_core::msg::SourceEnd>(s.key_expr().as_str(), &s.payload().to_bytes()) {
+                Ok(end) if expected.is_none() => expected = Some(end.last_seq as usize),
+                Ok(_) => {}
+                Err(e) => tracing::warn!("{e}"),
+            }
+        }
+        if let Some(n) = expected {
+            if per.iter().all(|c| c.rows.len() + c.rejected.len() >= n) {
+                break;
+            }
         }
         if started.elapsed() > opts.timeout {
             let got: Vec<String> = per.iter().map(|c| format!("{} {}", c.id, c.rows.len())).collect();
-            anyhow::bail!("run timed out after {:?} with {} of {expected} samples", opts.timeout, got.join(", "));
+            let of = expected.map_or("the source's end".to_string(), |n| n.to_string());
+            anyhow::bail!("run timed out after {:?} with {} of {of} samples", opts.timeout, got.join(", "));
         }
         match running.poll() {
             Health::Crashed { stage, detail } => anyhow::bail!("stage {stage} exited ({detail}) before the run finished"),
@@ -149,7 +212,7 @@ pub async fn run_many(
         match tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await {
             Ok(Ok(s)) => {
                 let key = s.key_expr().as_str();
-                let id = if key == active_key { Some(args.estimator.estimator.as_str()) } else { key.strip_prefix(&shadow_prefix) };
+                let id = if key == active_key { Some(active) } else { key.strip_prefix(&shadow_prefix) };
                 let Some(c) = id.and_then(|id| per.iter_mut().find(|c| c.id == id)) else {
                     stray.push(key.to_string());
                     continue;

@@ -3,8 +3,10 @@
 //! and for users without an arm. Each RTDE client that starts a stream gets the recording
 //! from its first row at the recording's own rate (its `t`), decimated to the frequency it
 //! asked for; the connection closes after the last row. What clients say (dashboard
-//! commands, input registers, set-ups) is printed, one line each, and changes what the
-//! "controller" reports (`stop` → runtime_state STOPPED, `pause` → PAUSED).
+//! commands, changes of the input registers, set-ups) is printed, one line each with the
+//! wall-clock time it arrived (`t_ns=`), and changes what the "controller" reports
+//! (`stop` → runtime_state STOPPED, `pause` → PAUSED; `input_bit_register_64` set → a
+//! protective stop, as the shipped `deploy/ur/wrenchflow.urscript` does on an arm).
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -33,12 +35,18 @@ pub struct UrReplayArgs {
     /// Start again from the first row at the end instead of closing the stream.
     #[arg(long = "loop")]
     pub looping: bool,
+    /// The controller stops the arm by itself (safety mode PROTECTIVE_STOP) this many
+    /// seconds into a client's stream, as a UR does on a collision it detects.
+    #[arg(long, value_name = "SECONDS")]
+    pub protective_stop_at: Option<f64>,
 }
 
 /// UR's runtime states (RTDE `runtime_state`).
 const RUNTIME_STOPPED: u32 = 1;
 const RUNTIME_PLAYING: u32 = 2;
 const RUNTIME_PAUSED: u32 = 4;
+/// The input bit the shipped URScript turns into a protective stop.
+const STOP_BIT: &str = wrenchflow_rtde::drive::STOP_BIT;
 /// `robot_mode` RUNNING, `safety_mode` NORMAL and PROTECTIVE_STOP.
 const ROBOT_MODE_RUNNING: i32 = 7;
 const SAFETY_NORMAL: i32 = 1;
@@ -119,6 +127,15 @@ impl UrRecording {
         }
     }
 
+    /// One pass of the recording on its clock, s (a loop's start follows its last row by
+    /// one period).
+    pub fn span(&self) -> f64 {
+        match (self.t.first(), self.t.last()) {
+            (Some(a), Some(b)) => b - a + 1.0 / self.rate(),
+            _ => 0.0,
+        }
+    }
+
     /// The controller this recording looks like: CB3 for ≤ 125 Hz, e-Series above.
     pub fn version(&self) -> ControllerVersion {
         if self.rate() <= 126.0 {
@@ -137,7 +154,9 @@ impl UrRecording {
     /// Variable `name` of `row`, as the controller would send it.
     fn value(&self, row: usize, name: &str, ty: VarType, state: &ControllerState) -> Option<Value> {
         match (name, ty) {
-            ("timestamp", VarType::Double) => Some(Value::Double(self.t[row] - self.t[0])),
+            // The recording's own clock (a UR log's `t` is the controller's timestamp), so a
+            // run over RTDE and a replay of the file carry the same source times.
+            ("timestamp", VarType::Double) => Some(Value::Double(self.t[row] + state.clock_offset)),
             ("robot_mode", VarType::Int32) => Some(Value::Int32(ROBOT_MODE_RUNNING)),
             ("safety_mode", VarType::Int32) | ("safety_status", VarType::Int32) => Some(Value::Int32(state.safety_mode)),
             ("runtime_state", VarType::Uint32) => Some(Value::Uint32(state.runtime_state)),
@@ -153,12 +172,18 @@ impl UrRecording {
 struct ControllerState {
     runtime_state: u32,
     safety_mode: i32,
+    /// Added to the recorded `t` so a looped stream's timestamps keep increasing.
+    clock_offset: f64,
+}
+
+fn now_ns() -> u64 {
+    wrenchflow_core::time::now_ns()
 }
 
 /// Serves `rec` until `shutdown`. Prints the addresses once listening.
 pub async fn serve(args: &UrReplayArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
     let rec = Arc::new(UrRecording::read(&args.input)?);
-    let state = Arc::new(Mutex::new(ControllerState { runtime_state: RUNTIME_PLAYING, safety_mode: SAFETY_NORMAL }));
+    let state = Arc::new(Mutex::new(ControllerState { runtime_state: RUNTIME_PLAYING, safety_mode: SAFETY_NORMAL, clock_offset: 0.0 }));
     let rtde = TcpListener::bind((args.host.as_str(), args.port))
         .await
         .map_err(|e| anyhow::anyhow!("ur-replay: listening on {}:{}: {e}", args.host, args.port))?;
@@ -181,9 +206,9 @@ pub async fn serve(args: &UrReplayArgs, shutdown: CancellationToken) -> anyhow::
             _ = shutdown.cancelled() => break,
             c = rtde.accept() => {
                 let (sock, peer) = c?;
-                let (rec, state, sd, looping) = (rec.clone(), state.clone(), shutdown.clone(), args.looping);
+                let (rec, state, sd, looping, pstop) = (rec.clone(), state.clone(), shutdown.clone(), args.looping, args.protective_stop_at);
                 tokio::spawn(async move {
-                    let why = match rtde_client(sock, &rec, &state, looping, sd).await {
+                    let why = match rtde_client(sock, &rec, &state, looping, pstop, sd).await {
                         Ok(()) => "done".to_string(),
                         Err(e) => e.to_string(),
                     };
@@ -214,10 +239,14 @@ async fn rtde_client(
     rec: &UrRecording,
     state: &Mutex<ControllerState>,
     looping: bool,
+    protective_stop_at: Option<f64>,
     shutdown: CancellationToken,
 ) -> anyhow::Result<()> {
     sock.set_nodelay(true)?;
     let mut session = ControllerSession::new(rec.version());
+    let mut inputs: Vec<(String, Value)> = Vec::new();
+    let mut loops = 0u32;
+    let mut protective_stop_at = protective_stop_at;
     let mut buf = vec![0u8; 8192];
     // Playback: the row, and when the stream (re)started on the recording's clock.
     let mut row = 0usize;
@@ -235,7 +264,7 @@ async fn rtde_client(
                 let out = session.receive(&buf[..n])?;
                 sock.write_all(&out).await?;
                 for e in session.take_events() {
-                    report(&e, state);
+                    report(&e, state, &mut inputs);
                 }
                 match (session.streaming(), started) {
                     (true, None) => {
@@ -249,7 +278,15 @@ async fn rtde_client(
                 }
             }
             _ = async { tokio::time::sleep_until(next_due.unwrap_or_else(tokio::time::Instant::now)).await }, if next_due.is_some() => {
-                let st = lock(state).clone();
+                let since_start = rec.t[row] - rec.t[0] + loops as f64 * rec.span();
+                if protective_stop_at.is_some_and(|at| since_start >= at) {
+                    // Once per connection: after an unlock the stream goes on.
+                    protective_stop_at = None;
+                    lock(state).safety_mode = SAFETY_PROTECTIVE_STOP;
+                    crate::outln!("ur-replay: protective stop (--protective-stop-at) t_ns={}", now_ns());
+                }
+                let mut st = lock(state).clone();
+                st.clock_offset = loops as f64 * rec.span();
                 if let Some(pkg) = session.data_package(|name, ty| rec.value(row, name, ty, &st))? {
                     sock.write_all(&pkg).await?;
                 }
@@ -259,6 +296,7 @@ async fn rtde_client(
                         return Ok(());
                     }
                     row = 0;
+                    loops += 1;
                     started = Some(tokio::time::Instant::now());
                 }
             }
@@ -266,12 +304,26 @@ async fn rtde_client(
     }
 }
 
-/// Prints what a client did and applies what changes the controller's state.
-fn report(e: &ClientEvent, state: &Mutex<ControllerState>) {
+/// Prints what a client did and applies what changes the controller's state; `inputs`
+/// holds the client's last input values (only changes are printed).
+fn report(e: &ClientEvent, state: &Mutex<ControllerState>, inputs: &mut Vec<(String, Value)>) {
     match e {
         ClientEvent::Input { values, .. } => {
-            let v: Vec<String> = values.iter().map(|(n, v)| format!("{n}={v:?}")).collect();
-            crate::outln!("ur-replay: rtde input {}", v.join(" "));
+            let changed: Vec<String> =
+                values.iter().filter(|(n, v)| !inputs.iter().any(|(m, w)| m == n && w == v)).map(|(n, v)| format!("{n}={v:?}")).collect();
+            for (n, v) in values {
+                match inputs.iter_mut().find(|(m, _)| m == n) {
+                    Some(slot) => slot.1 = v.clone(),
+                    None => inputs.push((n.clone(), v.clone())),
+                }
+                // What the shipped URScript does with the stop bit: a protective stop.
+                if n == STOP_BIT && *v == Value::Bool(true) {
+                    lock(state).safety_mode = SAFETY_PROTECTIVE_STOP;
+                }
+            }
+            if !changed.is_empty() {
+                crate::outln!("ur-replay: rtde input {} t_ns={}", changed.join(" "), now_ns());
+            }
         }
         ClientEvent::Outputs { frequency, names } => crate::outln!("ur-replay: rtde outputs at {frequency} Hz: {}", names.join(",")),
         ClientEvent::Inputs { names } => crate::outln!("ur-replay: rtde inputs: {}", names.join(",")),
@@ -292,7 +344,7 @@ async fn dashboard_client(sock: TcpStream, state: &Mutex<ControllerState>) -> an
     let mut lines = BufReader::new(r).lines();
     while let Some(line) = lines.next_line().await? {
         let cmd = line.trim();
-        crate::outln!("ur-replay: dashboard {cmd:?}");
+        crate::outln!("ur-replay: dashboard {cmd:?} t_ns={}", now_ns());
         let reply = dashboard_reply(cmd, &mut lock(state));
         w.write_all(format!("{reply}\n").as_bytes()).await?;
         if cmd == "quit" {
@@ -363,11 +415,11 @@ mod tests {
     #[test]
     fn the_recording_maps_onto_the_controllers_variables() {
         let rec = recording();
-        let st = ControllerState { runtime_state: RUNTIME_PLAYING, safety_mode: SAFETY_NORMAL };
+        let st = ControllerState { runtime_state: RUNTIME_PLAYING, safety_mode: SAFETY_NORMAL, clock_offset: 0.0 };
         assert_eq!(rec.rows(), 4);
         assert!((rec.rate() - 125.0).abs() < 1e-9);
         assert_eq!(rec.version().major, 3, "125 Hz: a CB3");
-        assert_eq!(rec.value(1, "timestamp", VarType::Double, &st), Some(Value::Double(10.008 - 10.0)));
+        assert_eq!(rec.value(1, "timestamp", VarType::Double, &st), Some(Value::Double(10.008)));
         assert_eq!(rec.value(2, "actual_q", VarType::Vector6d, &st), Some(Value::Vector6d([200.0, 201.0, 202.0, 203.0, 204.0, 205.0])));
         assert_eq!(
             rec.value(2, "actual_current", VarType::Vector6d, &st),
@@ -390,7 +442,7 @@ mod tests {
 
     #[test]
     fn dashboard_commands_change_what_the_controller_reports() {
-        let mut st = ControllerState { runtime_state: RUNTIME_PLAYING, safety_mode: SAFETY_PROTECTIVE_STOP };
+        let mut st = ControllerState { runtime_state: RUNTIME_PLAYING, safety_mode: SAFETY_PROTECTIVE_STOP, clock_offset: 0.0 };
         assert_eq!(dashboard_reply("stop", &mut st), "Stopped");
         assert_eq!(st.runtime_state, RUNTIME_STOPPED);
         assert_eq!(dashboard_reply("programState", &mut st), "STOPPED wrenchflow.urp");

@@ -27,6 +27,9 @@ pub struct HoldLogic {
     heartbeat_lost: bool,
     /// The monitor said it was shutting down: its silence is expected, not a fault.
     monitor_left: bool,
+    /// The drive itself faulted (a live drive lost, stale, or stopped by its controller):
+    /// held until a reset order, whatever the drive does in between.
+    drive_fault: bool,
 }
 
 /// What the bridge does before its next source step.
@@ -64,6 +67,7 @@ impl HoldLogic {
             last_heartbeat_s: None,
             heartbeat_lost: false,
             monitor_left: false,
+            drive_fault: false,
         }
     }
 
@@ -83,8 +87,9 @@ impl HoldLogic {
             self.pending_ack = Some(c.stop_id);
             change
         } else if c.stop_id >= self.stop_id {
-            let change = if self.stop_ordered { StopChange::Reset } else { StopChange::Unchanged };
+            let change = if self.stop_ordered || self.drive_fault { StopChange::Reset } else { StopChange::Unchanged };
             self.stop_ordered = false;
+            self.drive_fault = false;
             self.latched_by_state = false;
             self.stop_id = c.stop_id;
             self.pending_ack = Some(c.stop_id);
@@ -92,6 +97,19 @@ impl HoldLogic {
         } else {
             StopChange::Unchanged
         }
+    }
+
+    /// The drive faulted. Returns whether this latched it (the first report of a fault:
+    /// the bridge tells the monitor once per latch).
+    pub fn on_drive_fault(&mut self) -> bool {
+        !std::mem::replace(&mut self.drive_fault, true)
+    }
+
+    /// Whether a stop is latched (an order, a protective-stop state, a drive fault): what
+    /// the drive's own stop path follows. A lost heartbeat is not latched (it ends with
+    /// the heartbeat's return) and is carried out at the next step.
+    pub fn latched(&self) -> bool {
+        self.stop_ordered || self.drive_fault
     }
 
     /// A stop order that could not be read is taken for a stop: fail safe.
@@ -132,7 +150,7 @@ impl HoldLogic {
         };
         let heartbeat_lost_now = lost && !self.heartbeat_lost && !self.monitor_left;
         self.heartbeat_lost = lost;
-        let hold = self.stop_ordered || lost || self.monitor_left;
+        let hold = self.stop_ordered || self.drive_fault || lost || self.monitor_left;
         let command = self.command.take().filter(|_| !hold);
         HoldDecision { hold, command, ack: self.pending_ack.take(), heartbeat_lost_now }
     }
@@ -162,6 +180,31 @@ mod tests {
         assert_eq!(h.on_stop(&stop(false, 3)), StopChange::Reset);
         let d = h.poll(0.4);
         assert!(!d.hold && d.ack == Some(3));
+    }
+
+    #[test]
+    fn a_drive_fault_holds_until_a_reset_order_whatever_the_drive_does() {
+        let mut h = HoldLogic::new(None, 0.0);
+        assert!(!h.latched());
+        assert!(h.on_drive_fault(), "the first report latches");
+        assert!(!h.on_drive_fault(), "a fault that goes on is not reported again");
+        h.on_command(vec![1.0], vec![0.0]);
+        let d = h.poll(0.1);
+        assert!(d.hold && d.command.is_none() && h.latched());
+        // The monitor's stop for it, then the operator's reset of that stop.
+        assert_eq!(h.on_stop(&stop(true, 4)), StopChange::Stopped);
+        assert_eq!(h.on_stop(&stop(false, 4)), StopChange::Reset);
+        assert!(!h.poll(0.2).hold && !h.latched());
+        // A fault with the monitor already stopped (no new id): the reset of that stop
+        // releases it too, and a fault that is still there latches again.
+        assert_eq!(h.on_stop(&stop(true, 5)), StopChange::Stopped);
+        assert!(h.on_drive_fault());
+        assert_eq!(h.on_stop(&stop(false, 5)), StopChange::Reset);
+        assert!(!h.latched());
+        assert!(h.on_drive_fault(), "still faulty after the reset: latched and reported again");
+        assert!(h.poll(0.3).hold);
+        assert_eq!(h.on_stop(&stop(false, 4)), StopChange::Unchanged, "a reset of an older stop releases nothing");
+        assert!(h.poll(0.4).hold);
     }
 
     #[test]

@@ -3,7 +3,9 @@
 
 use crate::msg::TorqueSource;
 
+pub mod align;
 pub mod hold;
+pub use align::check_lag;
 pub use hold::{HoldDecision, HoldLogic, StopChange};
 
 /// Ground truth a source may know (simulation, labelled recordings).
@@ -33,6 +35,12 @@ pub struct DriveSample {
     pub qd_cmd: Vec<f64>,
     pub torque_source: TorqueSource,
     pub truth: Option<TruthSample>,
+    /// The drive's own estimate of the tool wrench, base frame (UR: `actual_TCP_force`),
+    /// when it makes one: shown beside ours, never used by it.
+    pub vendor_wrench: Option<[f64; 6]>,
+    /// The drive says it cannot move now, and why (a protective stop, the program not
+    /// running): the bridge reports holding and latches a drive fault.
+    pub drive_hold: Option<String>,
 }
 
 impl DriveSample {
@@ -52,6 +60,21 @@ pub enum DriveError {
     Command(String),
     #[error("{0}")]
     Unsupported(String),
+    /// A live drive cannot be read now (connection lost, no package within the deadline):
+    /// the bridge holds, reports it and asks again; the source reconnects by itself.
+    #[error("{0}")]
+    Fault(String),
+}
+
+/// How a live drive is stopped from outside its read loop: the bridge calls it from the
+/// task that receives the safety monitor's order, so the stop does not wait for the next
+/// sample. Both calls must return within a few milliseconds.
+pub trait DriveStopper: Send + Sync {
+    /// Stops the arm through its controller; `why` goes to the controller's log where it
+    /// has one. Returns what was sent, for the bridge's log.
+    fn stop(&self, why: &str) -> Result<String, DriveError>;
+    /// The stop was reset: the controller may move again once its own state allows.
+    fn release(&self) -> Result<(), DriveError>;
 }
 
 /// A source of joint states: replay, simulator or real drive.
@@ -75,6 +98,16 @@ pub trait DriveSource: Send {
     fn rewind(&mut self) -> Result<(), DriveError> {
         Err(DriveError::Unsupported(format!("{} cannot rewind", self.kind())))
     }
+    /// A live drive paces itself (`next_sample` blocks until the drive's next sample, and
+    /// may fail with `DriveError::Fault` and recover); a recording or the simulator is
+    /// paced by the bridge.
+    fn live(&self) -> bool {
+        false
+    }
+    /// The drive's own stop path, when it has one beyond `set_hold`.
+    fn stopper(&self) -> Option<std::sync::Arc<dyn DriveStopper>> {
+        None
+    }
 }
 
 impl DriveSample {
@@ -89,7 +122,8 @@ impl DriveSample {
             q_cmd: self.q_cmd.clone(),
             qd_cmd: self.qd_cmd.clone(),
             torque_source: self.torque_source as i32,
-            holding,
+            holding: holding || self.drive_hold.is_some(),
+            vendor_wrench: self.vendor_wrench.map(|w| w.to_vec()).unwrap_or_default(),
         }
     }
 
@@ -103,15 +137,5 @@ impl DriveSample {
             has_wrench: truth.wrench.is_some(),
             has_tau_ext: truth.tau_ext.is_some(),
         })
-    }
-}
-
-/// A drive's torque may be sampled later than its positions: `torque_lag_s` (the robot
-/// TOML, `--params`) must be finite, >= 0 and < 0.1 s (`wrenchflow_offline::drive::align`).
-pub fn check_lag(lag: f64) -> Result<(), String> {
-    if lag.is_finite() && (0.0..0.1).contains(&lag) {
-        Ok(())
-    } else {
-        Err(format!("torque_lag_s = {lag}: must be finite, >= 0 and < 0.1 s"))
     }
 }

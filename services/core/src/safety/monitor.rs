@@ -259,6 +259,16 @@ impl SafetyMonitor {
         })
     }
 
+    /// The drive bridge's report that the arm's controller cannot be trusted to move (the
+    /// connection lost, a package past its deadline, the controller in a protective stop
+    /// or not running): a stop like any other, cleared by an operator's reset. The bridge
+    /// holds by itself and releases only on that reset's order.
+    pub fn on_drive_fault(&mut self, ev: &SafetyEvent, now: Now) -> Option<SafetyEvent> {
+        self.trip(now, StopCause::DriveFault, ev.seq, &ev.values, |d| {
+            let _ = write!(d, "drive fault: {}", ev.detail);
+        })
+    }
+
     /// The monitor itself is shut down: a stop with that cause, its last order to the drive
     /// (which holds without a monitor, and so knows not to call the silence a fault).
     /// The event is the state's last one either way (a stop latched before stays that stop).
@@ -755,6 +765,7 @@ pub fn cause_name(c: StopCause) -> &'static str {
         StopCause::ResetRefused => "reset_refused",
         StopCause::SourceFinished => "source_finished",
         StopCause::Shutdown => "shutdown",
+        StopCause::DriveFault => "drive_fault",
         // Causes appended to the schema later still get a name.
         #[allow(unreachable_patterns)]
         _ => "other",

@@ -2,7 +2,6 @@
 //! reader it stands on and the torque-lag alignment; the live side (`DriveSource`,
 //! `DriveSample`, the bridge's hold logic) is re-exported from the core.
 
-pub mod align;
 pub mod csv_table;
 pub mod replay;
 

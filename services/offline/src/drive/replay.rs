@@ -70,6 +70,8 @@ pub struct ReplaySource {
     qd_cmd: Vec<f64>,
     torque_source: Vec<TorqueSource>,
     truth: Option<TruthTrack>,
+    /// The controller's own wrench estimate, 6 per row (`vendor_*`), else empty.
+    vendor: Vec<f64>,
     period: f64,
     cursor: usize,
     holding: bool,
@@ -146,6 +148,15 @@ impl ReplaySource {
             }
         };
         let has_contact = table.has("contact");
+        const VENDOR: [&str; 6] = ["vendor_fx", "vendor_fy", "vendor_fz", "vendor_mx", "vendor_my", "vendor_mz"];
+        let has_vendor = match VENDOR.iter().filter(|c| table.has(c)).count() {
+            0 => false,
+            6 => true,
+            _ => {
+                let missing = VENDOR.iter().find(|c| !table.has(c)).expect("some are missing");
+                return Err(input(format!("missing column \"{missing}\" (the controller's wrench needs all six vendor_fx..vendor_mz)")));
+            }
+        };
 
         let gains = if !has_tau && has_i {
             match &opts.drive_gains {
@@ -180,13 +191,14 @@ impl ReplaySource {
             pick(has_qd_target, "qd_target"),
             if has_fext { FEXT.iter().map(|s| s.to_string()).collect() } else { none.clone() },
             pick(has_tau_ext, "tau_ext"),
-            if has_contact { vec!["contact".to_string()] } else { none },
+            if has_contact { vec!["contact".to_string()] } else { none.clone() },
+            if has_vendor { VENDOR.iter().map(|s| s.to_string()).collect() } else { none },
         ];
         let groups: Vec<&[String]> = groups_owned.iter().map(|g| g.as_slice()).collect();
         let mut data = table.numeric_groups(&groups)?.into_iter();
         let mut next = || data.next().unwrap_or_default();
-        let (t, q, qd, tau, current, q_cmd, qd_cmd, wrench, tau_ext, contact) =
-            (next(), next(), next(), next(), next(), next(), next(), next(), next(), next());
+        let (t, q, qd, tau, current, q_cmd, qd_cmd, wrench, tau_ext, contact, vendor) =
+            (next(), next(), next(), next(), next(), next(), next(), next(), next(), next(), next());
 
         let rows = table.rows();
         if rows < 2 {
@@ -239,6 +251,7 @@ impl ReplaySource {
             qd_cmd,
             torque_source: vec![torque_source; rows],
             truth,
+            vendor,
             cursor: 0,
             holding: false,
         })
@@ -302,6 +315,7 @@ impl ReplaySource {
             qd_cmd: Vec::new(),
             torque_source: Vec::new(),
             truth: None,
+            vendor: Vec::new(),
             period: 0.0,
             cursor: 0,
             holding: false,
@@ -370,6 +384,10 @@ impl ReplaySource {
             src.q_cmd.extend_from_slice(&js.q_cmd);
             src.qd_cmd.extend_from_slice(&js.qd_cmd);
             src.torque_source.push(js.torque_source());
+            // The controller's wrench is shown, never used: kept only if every sample has it.
+            if js.vendor_wrench.len() == 6 && js.vendor_wrench.iter().all(|v| v.is_finite()) {
+                src.vendor.extend_from_slice(&js.vendor_wrench);
+            }
 
             match truths.get(&header.seq) {
                 Some(tr) => {
@@ -411,6 +429,9 @@ impl ReplaySource {
             )));
         }
         src.period = median_dt(&src.t);
+        if src.vendor.len() != src.t.len() * 6 {
+            src.vendor.clear();
+        }
         src.truth = any_truth.then_some(track);
         Ok(src)
     }
@@ -465,6 +486,7 @@ impl ReplaySource {
         copy(&mut out.q_cmd, &self.q_cmd);
         copy(&mut out.qd_cmd, &self.qd_cmd);
         out.torque_source = self.torque_source[k];
+        out.vendor_wrench = (!self.vendor.is_empty()).then(|| std::array::from_fn(|j| self.vendor[k * 6 + j]));
         out.truth = match &self.truth {
             Some(tr) if tr.present[k] => {
                 let mut ts = out.truth.take().unwrap_or_default();
