@@ -10,7 +10,8 @@
 //! - a safety stop reaches the controller (input bit and dashboard `stop`) within 5 ms of
 //!   the monitor's decision; a lost connection and the controller's own protective stop
 //!   are held and reported, the bridge reconnects by itself and moves again only after
-//!   the operator's reset.
+//!   the operator's reset; so does a bridge that fell behind the stream (its packages read
+//!   late).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -18,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use wrenchflow_core::msg::{JointState, SafetyEvent, SafetyMode, SafetyState, StopCause, StopCommand};
-use wrenchflow_integration::up::{log, wait_until, Up};
+use wrenchflow_integration::up::{log, signal, wait_until, Up};
 use wrenchflow_integration::ur::UrReplay;
 use wrenchflow_integration::*;
 use wrenchflow_offline::drive::csv_table::{family_names, CsvTable};
@@ -360,5 +361,40 @@ async fn the_controller_s_own_stop_and_a_lost_connection_are_held_and_reported_u
     assert!(reply.starts_with("reset"), "{reply}");
     let n = count(&joints);
     wait_until("the arm released", Duration::from_secs(5), || joints.lock().unwrap()[n..].iter().any(|j| !j.holding)).await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bridge_that_fell_behind_the_stream_holds_for_its_old_packages() {
+    let _one = SERIAL.lock().await;
+    let file = fixture(RECORDING);
+    let p = ports(24);
+    let _srv = server(&file, p[0], p[1], &["--loop"]);
+    let dir = std::env::temp_dir().join(format!("wf-ur-late-{}", std::process::id()));
+    let graph =
+        rtde_graph(&dir, p[2], p[0], p[1], "force_limit = 1000.0\njoint_torque_limit = [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]");
+    let up = Up::start(&["--graph", graph.to_str().unwrap()]);
+    let watch = session(&node_args(p[20], Some(p[2]))).await;
+    let (joints, _b) = log::<JointState>(&watch, "wf/ur5/joint_state").await;
+    let (faults, _c) = log::<SafetyEvent>(&watch, "wf/ur5/drive/fault").await;
+    let _token = watch.liveliness().declare_token("wf/ur5/alive/collector/test").await.unwrap();
+    wait_until("joint states over RTDE", Duration::from_secs(90), || joints.lock().unwrap().len() > 50).await;
+    assert!(faults.lock().unwrap().is_empty(), "no fault before the stall: {:?}", faults.lock().unwrap());
+
+    // The bridge is descheduled for 150 ms (a slow host): the controller's packages queue
+    // in its socket and arrive at once — no read timeout sees them, their age does.
+    let bridge = up.pid("drive-bridge/main");
+    signal(bridge, "STOP");
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    signal(bridge, "CONT");
+    wait_until("a drive fault for the old packages", Duration::from_secs(5), || {
+        faults.lock().unwrap().iter().any(|f| f.cause() == StopCause::DriveFault && f.detail.contains("ms old"))
+    })
+    .await;
+    let said = faults.lock().unwrap().iter().find(|f| f.detail.contains("ms old")).map(|f| f.detail.clone());
+    eprintln!("after the stall: {}", said.unwrap_or_default());
+    let n = joints.lock().unwrap().len();
+    wait_until("joint states after the stall", Duration::from_secs(5), || joints.lock().unwrap().len() > n + 20).await;
+    assert!(joints.lock().unwrap()[n..].iter().all(|j| j.holding), "held after the stall, until a reset");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -26,6 +26,16 @@ pub enum ClientError {
 }
 
 impl ClientError {
+    /// What went wrong, without the address (for a message that names it already).
+    pub fn detail(&self) -> String {
+        match self {
+            ClientError::Io { source, .. } => source.to_string(),
+            ClientError::Protocol { source, .. } => source.to_string(),
+            ClientError::Refused { what, .. } => what.clone(),
+            ClientError::Closed { .. } => "the controller closed the connection".into(),
+        }
+    }
+
     fn refused(addr: &str, what: impl Into<String>) -> Self {
         ClientError::Refused { addr: addr.to_string(), what: what.into() }
     }
@@ -218,7 +228,12 @@ impl RtdeClient {
                 Err(e) => return Err(self.protocol(e)),
             }
             let mut chunk = [0u8; 4096];
-            let n = self.stream.read(&mut chunk).map_err(|source| ClientError::Io { addr: self.addr.clone(), source })?;
+            let n = match self.stream.read(&mut chunk) {
+                Ok(n) => n,
+                // A signal (a debugger, SIGSTOP/SIGCONT) is no fault of the connection.
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(source) => return Err(ClientError::Io { addr: self.addr.clone(), source }),
+            };
             if n == 0 {
                 return Err(ClientError::Closed { addr: self.addr.clone() });
             }

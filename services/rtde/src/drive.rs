@@ -188,6 +188,48 @@ impl Index {
     }
 }
 
+/// How old a data package is when the bridge reads it: the controller's clock against the
+/// bridge's, relative to the freshest package seen. A stalled reader (a slow host, a
+/// descheduled bridge) finds packages queued in its socket that arrive at once, so no
+/// read timeout catches them; their age does. The reference creeps up by `DRIFT` s/s so
+/// the two clocks' drift (ppm) never adds up to a false fault over hours.
+#[derive(Debug, Default)]
+pub struct PackageAge {
+    /// min over packages of (host time − controller time), s, with the creep applied.
+    offset: Option<f64>,
+    last_host: f64,
+    last_t: Option<f64>,
+}
+
+impl PackageAge {
+    /// 200 ppm: ten times a crystal's worst drift.
+    const DRIFT: f64 = 2e-4;
+
+    /// The package's age, s, read at `host` (s, monotonic) with controller time `t`; an
+    /// error when the controller's time does not advance.
+    pub fn age(&mut self, host: f64, t: f64) -> Result<f64, String> {
+        if let Some(last) = self.last_t {
+            if t <= last {
+                return Err(format!("the controller's timestamp did not advance ({last:.4} s, then {t:.4} s)"));
+            }
+        }
+        self.last_t = Some(t);
+        let lag = host - t;
+        let off = match self.offset {
+            Some(o) => (o + Self::DRIFT * (host - self.last_host).max(0.0)).min(lag),
+            None => lag,
+        };
+        self.offset = Some(off);
+        self.last_host = host;
+        Ok(lag - off)
+    }
+
+    /// A new stream (a new connection): the controller's clock may have restarted.
+    pub fn reset(&mut self) {
+        *self = PackageAge::default();
+    }
+}
+
 /// The arm over RTDE.
 pub struct UrDrive {
     cfg: UrDriveConfig,
@@ -203,6 +245,9 @@ pub struct UrDrive {
     period: f64,
     holding: bool,
     version: Option<ControllerVersion>,
+    age: PackageAge,
+    /// The bridge's monotonic clock.
+    epoch: Instant,
 }
 
 /// Why the controller cannot move the arm now, from its own state (None: it can).
@@ -265,6 +310,8 @@ impl UrDrive {
             period: 0.008,
             holding: false,
             version: None,
+            age: PackageAge::default(),
+            epoch: Instant::now(),
         };
         let v = RtdeClient::controller_version(&d.cfg.rtde, Duration::from_secs(2))
             .map_err(|e| DriveError::Input(format!("{e} (is the controller on and RTDE enabled? docs/ur.md)")))?;
@@ -290,17 +337,17 @@ impl UrDrive {
             &[&inputs],
             self.cfg.deadline.max(Duration::from_millis(200)),
         )
-        .map_err(|e| e.to_string())?;
-        client.set_read_timeout(self.cfg.deadline).map_err(|e| e.to_string())?;
+        .map_err(|e| e.detail())?;
+        client.set_read_timeout(self.cfg.deadline).map_err(|e| e.detail())?;
         let index = Index::of(&client)?;
         let v = client.version();
         self.period = 1.0 / self.cfg.frequency.unwrap_or_else(|| v.max_frequency());
         {
             let mut i = lock(&self.stopper.inputs);
-            i.writer = Some(client.input_writer(0).map_err(|e| e.to_string())?);
+            i.writer = Some(client.input_writer(0).map_err(|e| e.detail())?);
             // A reconnect during a stop keeps the stop bit set.
             i.counter = 0;
-            i.send().map_err(|e| e.to_string())?;
+            i.send().map_err(|e| e.detail())?;
         }
         tracing::info!(
             rtde = %self.cfg.rtde,
@@ -311,6 +358,7 @@ impl UrDrive {
         for line in &mut self.delay {
             line.reset();
         }
+        self.age.reset();
         self.conn = Some((client, index));
         Ok(())
     }
@@ -437,14 +485,69 @@ impl DriveSource for UrDrive {
                     self.cfg.deadline.as_secs_f64() * 1e3
                 )));
             }
-            Err(e) => return Err(self.lost(e.to_string())),
+            Err(e) => return Err(self.lost(e.detail())),
         };
+        let host = self.epoch.elapsed().as_secs_f64();
         for (level, text) in client.take_messages() {
             tracing::warn!(level = ?level, "controller: {text}");
         }
         if let Err(e) = self.fill(&values, out) {
             return Err(self.lost(format!("a data package does not fit the recipe: {e}")));
         }
+        let rtde = &self.cfg.rtde;
+        let age = self.age.age(host, out.t).map_err(|e| DriveError::Fault(format!("RTDE {rtde}: {e}")))?;
+        if age > self.cfg.deadline.as_secs_f64() {
+            // The sample is still delivered (nothing recorded is lost); the bridge holds.
+            out.drive_hold = Some(format!(
+                "RTDE {rtde}: a data package {:.0} ms old (deadline {:.0} ms): the bridge fell behind the stream",
+                age * 1e3,
+                self.cfg.deadline.as_secs_f64() * 1e3
+            ));
+        }
         Ok(true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_package_read_late_is_old_and_the_clocks_drift_is_not() {
+        let mut a = PackageAge::default();
+        // A 125 Hz stream read on time, 3 ms after its controller time, the host's clock
+        // 100 ppm fast: an hour of it is never older than a few ms.
+        let mut worst: f64 = 0.0;
+        for k in 0..450_000 {
+            let t = 100.0 + k as f64 * 0.008;
+            let host = 7.0 + (t - 100.0) * (1.0 + 1e-4) + 0.003 + if k % 7 == 0 { 0.0005 } else { 0.0 };
+            worst = worst.max(a.age(host, t).unwrap());
+        }
+        assert!(worst < 0.002, "a drifting clock read on time aged {worst} s");
+        // The reader stalls for 80 ms: the queued packages are read at once, the first 80 ms old.
+        let t0 = 100.0 + 450_000.0 * 0.008;
+        let host0 = 7.0 + (t0 - 100.0) * (1.0 + 1e-4) + 0.003;
+        let age = a.age(host0 + 0.080, t0).unwrap();
+        assert!((age - 0.080).abs() < 0.002, "{age}");
+        assert!(a.age(host0 + 0.0801, t0 + 0.072).unwrap() < 0.01, "caught up");
+    }
+
+    #[test]
+    fn a_controller_clock_that_does_not_advance_is_named() {
+        let mut a = PackageAge::default();
+        a.age(1.0, 5.0).unwrap();
+        let e = a.age(1.008, 5.0).unwrap_err();
+        assert!(e.contains("did not advance"), "{e}");
+        a.reset();
+        assert_eq!(a.age(2.0, 0.0).unwrap(), 0.0, "a new stream starts afresh");
+    }
+
+    #[test]
+    fn the_controller_holds_unless_running_normal_and_playing() {
+        assert_eq!(controller_hold(7, 1, 2), None);
+        assert_eq!(controller_hold(7, 2, 2), None, "reduced mode moves");
+        assert!(controller_hold(7, 3, 2).unwrap().contains("PROTECTIVE_STOP"));
+        assert!(controller_hold(5, 1, 2).unwrap().contains("not RUNNING"));
+        assert!(controller_hold(7, 1, 4).unwrap().contains("PAUSED"));
     }
 }
