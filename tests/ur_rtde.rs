@@ -225,6 +225,10 @@ fn rtde_graph(dir: &Path, base: u16, rtde: u16, dash: u16, limits: &str) -> Path
     path
 }
 
+/// Limits above the recording's own push (80 N·m on joint 1 at 8.2 s): only the fault
+/// under test stops the graph.
+const NO_LIMIT_TRIPS: &str = "force_limit = 1000.0\njoint_torque_limit = [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]";
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_safety_stop_reaches_the_controller_within_5_ms_and_its_protective_stop_is_held() {
     let _one = SERIAL.lock().await;
@@ -293,10 +297,7 @@ async fn the_controller_s_own_stop_and_a_lost_connection_are_held_and_reported_u
     // detection), once the graph is up.
     let mut srv = server(&file, p[0], p[1], &["--loop", "--protective-stop-at", "8"]);
     let dir = std::env::temp_dir().join(format!("wf-ur-lost-{}", std::process::id()));
-    // Limits above the recording's own push (80 N·m on joint 1 at 8.2 s): only the
-    // controller's stop and the lost connection stop this graph.
-    let graph =
-        rtde_graph(&dir, p[2], p[0], p[1], "force_limit = 1000.0\njoint_torque_limit = [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]");
+    let graph = rtde_graph(&dir, p[2], p[0], p[1], NO_LIMIT_TRIPS);
     let _up = Up::start(&["--graph", graph.to_str().unwrap()]);
     let watch = session(&node_args(p[20], Some(p[2]))).await;
     let (joints, _b) = log::<JointState>(&watch, "wf/ur5/joint_state").await;
@@ -371,8 +372,7 @@ async fn a_bridge_that_fell_behind_the_stream_holds_for_its_old_packages() {
     let p = ports(24);
     let _srv = server(&file, p[0], p[1], &["--loop"]);
     let dir = std::env::temp_dir().join(format!("wf-ur-late-{}", std::process::id()));
-    let graph =
-        rtde_graph(&dir, p[2], p[0], p[1], "force_limit = 1000.0\njoint_torque_limit = [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]");
+    let graph = rtde_graph(&dir, p[2], p[0], p[1], NO_LIMIT_TRIPS);
     let up = Up::start(&["--graph", graph.to_str().unwrap()]);
     let watch = session(&node_args(p[20], Some(p[2]))).await;
     let (joints, _b) = log::<JointState>(&watch, "wf/ur5/joint_state").await;

@@ -316,16 +316,19 @@ async fn bridge(
     let mut holding = false;
     let start_wall = Instant::now();
     let mut t0: Option<f64> = None;
-    let mut t_offset = 0.0; // keeps the pacing time increasing across loops
-                            // +1 per loop and per recovery of a live drive: the next stages forget their state at
-                            // the wrap. A run of its own from the start (the wall clock's ms), so a restarted
-                            // bridge, counting from seq 1 again, is a new run to the stages and not a stream of
-                            // old samples.
+    // Keeps the pacing time increasing across loops and reconnects.
+    let mut t_offset = 0.0;
+    // +1 per loop and per recovery of a live drive: the next stages forget their state at
+    // the wrap. A run of its own from the start (the wall clock's ms), so a restarted
+    // bridge, counting from seq 1 again, is a new run to the stages and not a stream of
+    // old samples.
     let mut epoch: u32 = (now_ns() / 1_000_000) as u32;
     let mut last_rel = 0.0;
     // A live drive's fault in progress (its text), and whether the controller holds.
     let mut faulted: Option<String> = None;
     let mut controller_hold: Option<String> = None;
+    // The ack the monitor is owed, kept over steps that publish no sample.
+    let mut owed_ack: Option<u64> = None;
 
     loop {
         if shutdown.is_cancelled() {
@@ -338,7 +341,9 @@ async fn bridge(
             status.error("safety monitor heartbeat lost");
         }
         let (hold_now, command) = (d.hold, d.command);
-        let ack = d.ack;
+        if d.ack.is_some() {
+            owed_ack = d.ack;
+        }
         // One step of the source: hold, command, next sample. A live drive's calls block on
         // its sockets (the next package, a stop), so they run off the async workers; a
         // shutdown waits for the step (at most the drive's deadline or connect timeout).
@@ -377,6 +382,10 @@ async fn bridge(
                 if let Some(ev) = ev {
                     status.error(format!("drive fault: {why}"));
                     fault_pub.put(&ev).await?;
+                }
+                // No sample to carry it: the bridge holds from the fault on, say so now.
+                if let Some(stop_id) = owed_ack.take() {
+                    ack_pub.put(&StopAck { stop_id, holding: true, time_ns: now_ns() }).await?;
                 }
                 faulted = Some(why);
                 continue;
@@ -449,7 +458,7 @@ async fn bridge(
         js_pub.put(&js).await?;
         published += 1;
         status.sample_out();
-        if let Some(stop_id) = ack {
+        if let Some(stop_id) = owed_ack.take() {
             ack_pub.put(&StopAck { stop_id, holding, time_ns: now_ns() }).await?;
         }
     }
