@@ -398,3 +398,55 @@ async fn a_bridge_that_fell_behind_the_stream_holds_for_its_old_packages() {
     assert!(joints.lock().unwrap()[n..].iter().all(|j| j.holding), "held after the stall, until a reset");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn position_commands_reach_the_controller_only_with_allow_motion_and_near_the_arm() {
+    use prost::Message;
+    let _one = SERIAL.lock().await;
+    let file = fixture(RECORDING);
+    let p = ports(6);
+    let srv = server(&file, p[0], p[1], &["--loop"]);
+    let s = session(&node_args(p[2], None)).await;
+    let (js, _sub) = log::<JointState>(&s, "wf/ur5/joint_state").await;
+    let _token = s.liveliness().declare_token("wf/ur5/alive/collector/test").await.unwrap();
+    // Targets a hair off the arm's latest position, and one far away, at 50 Hz for 1 s.
+    let command = |s: &zenoh::Session, js: &std::sync::Arc<std::sync::Mutex<Vec<JointState>>>, offset: f64| {
+        let q: Vec<f64> = js.lock().unwrap().last().map(|j| j.q.iter().map(|q| q + offset).collect()).unwrap_or_default();
+        let c = wrenchflow_core::msg::JointCommand { q, source: "test".into(), ..Default::default() };
+        let s = s.clone();
+        async move { s.put("wf/ur5/cmd/joint", c.encode_to_vec()).await.unwrap() }
+    };
+    for (k, allow) in [false, true].into_iter().enumerate() {
+        let mut a = args(&["--robot", "ur5", "--params", &params(), "--no-safety-watchdog", "--wait-for", "wf/ur5/alive/collector/*"]);
+        a.extend([format!("--rtde=127.0.0.1:{}", p[0]), format!("--rtde-dashboard=127.0.0.1:{}", p[1])]);
+        if allow {
+            a.push("--allow-motion".into());
+        }
+        a.extend(node_args(p[3 + k], Some(p[2])).to_cli().unwrap());
+        let bridge = Proc::spawn("drive-bridge", &a);
+        let n = js.lock().unwrap().len();
+        wait_until("joint states over RTDE", Duration::from_secs(30), || js.lock().unwrap().len() > n + 10).await;
+        let before = srv.lines().len();
+        for _ in 0..50 {
+            command(&s, &js, 0.001).await;
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        command(&s, &js, 0.5).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        drop(bridge);
+        let said: Vec<String> = srv.lines()[before..].iter().filter(|l| l.contains("input_int_register_24")).cloned().collect();
+        if allow {
+            assert!(said.len() >= 40, "the targets reach the controller's registers with a fresh counter each: {said:?}");
+            assert!(said.iter().all(|l| !l.contains("input_bit_register_64=Bool(true)")), "{said:?}");
+        } else {
+            assert!(said.is_empty(), "without --allow-motion no target reaches the controller: {said:?}");
+        }
+        // The far target (0.5 rad off) never reaches it: the last one written is near.
+        let last_q1 = said.last().and_then(|l| l.split("input_double_register_24=Double(").nth(1)).and_then(|v| v.split(')').next());
+        if let (true, Some(v)) = (allow, last_q1) {
+            let q1: f64 = v.parse().unwrap();
+            let near = js.lock().unwrap().iter().any(|j| (j.q[0] - q1).abs() < 0.01);
+            assert!(near, "the last target written ({q1}) is near the arm, not the far one");
+        }
+    }
+}

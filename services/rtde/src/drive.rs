@@ -248,7 +248,14 @@ pub struct UrDrive {
     age: PackageAge,
     /// The bridge's monotonic clock.
     epoch: Instant,
+    /// The arm's position in the latest package (not delayed): commands are checked against it.
+    actual_q: Option<[f64; 6]>,
 }
+
+/// The farthest a `servoj` target may lie from the arm's position, rad: a controller
+/// cycle at a UR's top joint speed (3.15 rad/s) is 0.025 rad at 125 Hz; a target beyond
+/// this is a bug or a stranger, never a step of the force controller.
+pub const MAX_TARGET_STEP: f64 = 0.1;
 
 /// Why the controller cannot move the arm now, from its own state (None: it can).
 pub fn controller_hold(robot_mode: i32, safety_mode: i32, runtime_state: u32) -> Option<String> {
@@ -312,6 +319,7 @@ impl UrDrive {
             version: None,
             age: PackageAge::default(),
             epoch: Instant::now(),
+            actual_q: None,
         };
         let v = RtdeClient::controller_version(&d.cfg.rtde, Duration::from_secs(2))
             .map_err(|e| DriveError::Input(format!("{e} (is the controller on and RTDE enabled? docs/ur.md)")))?;
@@ -365,6 +373,7 @@ impl UrDrive {
 
     fn lost(&mut self, why: String) -> DriveError {
         self.conn = None;
+        self.actual_q = None;
         lock(&self.stopper.inputs).writer = None;
         self.next_attempt = Instant::now() + Duration::from_millis(200);
         let e = DriveError::Fault(format!("RTDE {}: {why}; reconnecting", self.cfg.rtde));
@@ -389,6 +398,7 @@ impl UrDrive {
             _ => u32::MAX,
         };
         out.t = t;
+        self.actual_q = Some(q);
         for (k, x) in [q, qd, tq, tqd].iter().enumerate() {
             self.delay[k].push(t, x, &mut self.scratch[k]);
         }
@@ -442,6 +452,15 @@ impl DriveSource for UrDrive {
         }
         if q.len() != 6 {
             return Err(DriveError::Command(format!("{} joint positions for a UR's 6", q.len())));
+        }
+        let Some(actual) = self.actual_q else {
+            return Err(DriveError::Command("a position command before the controller's first package".into()));
+        };
+        if let Some((j, d)) = q.iter().zip(&actual).map(|(t, a)| (t - a).abs()).enumerate().find(|(_, d)| !(*d <= MAX_TARGET_STEP)) {
+            return Err(DriveError::Command(format!(
+                "a servoj target {d:.3} rad from joint {}'s position (at most {MAX_TARGET_STEP} rad): refused",
+                j + 1
+            )));
         }
         i.target.copy_from_slice(q);
         // The script moves only while the counter advances (a stale target is not chased).
