@@ -70,7 +70,7 @@ impl Inbox {
     /// [`Self::admit`] for a Zenoh sample.
     pub fn admit_sample<M: Message + Default + Headed + MessageName>(
         &mut self,
-        s: &zenoh::sample::Sample,
+        s: &crate::Received,
         received_ns: u64,
     ) -> Result<Admitted<M>, Reject> {
         self.admit(s.key_expr().as_str(), &s.payload().to_bytes(), received_ns)

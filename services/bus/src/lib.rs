@@ -90,17 +90,77 @@ impl Pub {
 pub const HUB_EGRESS_DROP: &str =
     r#"[{"id":"hub-egress-drop","messages":["put","delete"],"flows":["egress"],"overwrite":{"congestion_control":"drop"}}]"#;
 
-/// Subscriber with a deep FIFO: at 1 kHz a slow consumer must see back-pressure, not
-/// losses, so the queue holds several seconds of samples.
-pub async fn subscribe(
-    session: &Session,
-    key: String,
-) -> anyhow::Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>> {
-    session
-        .declare_subscriber(key.clone())
-        .with(zenoh::handlers::FifoChannel::new(16384))
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))
+/// One received sample, its payload copied out of Zenoh's receive buffer.
+pub struct Received {
+    key_expr: zenoh::key_expr::KeyExpr<'static>,
+    payload: zenoh::bytes::ZBytes,
+    timestamp: Option<zenoh::time::Timestamp>,
+}
+
+impl Received {
+    pub fn key_expr(&self) -> &zenoh::key_expr::KeyExpr<'static> {
+        &self.key_expr
+    }
+    pub fn payload(&self) -> &zenoh::bytes::ZBytes {
+        &self.payload
+    }
+    /// The publisher's timestamp, when its session stamps samples.
+    pub fn timestamp(&self) -> Option<&zenoh::time::Timestamp> {
+        self.timestamp.as_ref()
+    }
+}
+
+/// A subscription with a deep FIFO: at 1–4 kHz a slow consumer must see back-pressure,
+/// not losses, so the queue holds seconds of samples. Each queued sample owns a copy of
+/// its payload: a Zenoh sample kept in a queue pins the whole receive batch it came in,
+/// so a consumer that fell behind for a moment held a batch per sample (the 4 kHz soak
+/// saw a stage grow by ~100 MB after one stall; `wrenchflow bench soak`).
+pub struct Subscription {
+    rx: flume::Receiver<Received>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Subscription {
+    /// The next sample; an error once the subscription is gone.
+    pub async fn recv_async(&self) -> Result<Received, flume::RecvError> {
+        self.rx.recv_async().await
+    }
+    /// A queued sample if any (`Ok(None)`: none now); an error once the subscription is gone.
+    pub fn try_recv(&self) -> Result<Option<Received>, flume::RecvError> {
+        match self.rx.try_recv() {
+            Ok(r) => Ok(Some(r)),
+            Err(flume::TryRecvError::Empty) => Ok(None),
+            Err(flume::TryRecvError::Disconnected) => Err(flume::RecvError::Disconnected),
+        }
+    }
+}
+
+/// Depth of a [`Subscription`]'s FIFO.
+pub const SUBSCRIPTION_DEPTH: usize = 16384;
+
+pub async fn subscribe(session: &Session, key: String) -> anyhow::Result<Subscription> {
+    subscribe_all(session, &[key]).await
+}
+
+/// One subscription per key expression, merged into one FIFO in arrival order.
+pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result<Subscription> {
+    let (tx, rx) = flume::bounded(SUBSCRIPTION_DEPTH);
+    let mut subscribers = Vec::with_capacity(keys.len());
+    for key in keys {
+        let tx = tx.clone();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |s: zenoh::sample::Sample| {
+                let payload = zenoh::bytes::ZBytes::from(s.payload().to_bytes().into_owned());
+                let r = Received { key_expr: s.key_expr().clone().into_owned(), payload, timestamp: s.timestamp().copied() };
+                // Blocks Zenoh's receive thread when full: back-pressure, as Zenoh's own FIFO does.
+                let _ = tx.send(r);
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))?;
+        subscribers.push(subscriber);
+    }
+    Ok(Subscription { rx, _subscribers: subscribers })
 }
 
 /// The keys of the liveliness tokens alive under `keyexpr`, as one query answers them.
@@ -199,4 +259,33 @@ pub fn cancel_on_signal(token: CancellationToken) {
 pub async fn open_session(args: &ZenohArgs) -> anyhow::Result<Session> {
     let config = args.to_config()?;
     zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening Zenoh session: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A session of its own, reachable by nothing (no scouting, no listener, no connect).
+    async fn alone() -> Session {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+        c.insert_json5("listen/endpoints", "[]").unwrap();
+        zenoh::open(c).await.unwrap()
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn subscribe_all_merges_its_keys_in_arrival_order_with_owned_payloads() {
+        let s = alone().await;
+        let sub = subscribe_all(&s, &["wf/t/a".to_string(), "wf/t/b/**".to_string()]).await.unwrap();
+        for (k, key) in ["wf/t/a", "wf/t/b/x", "wf/t/c", "wf/t/a"].iter().enumerate() {
+            s.put(*key, vec![k as u8; 3]).await.unwrap();
+        }
+        let mut got = Vec::new();
+        while got.len() < 3 {
+            let r = tokio::time::timeout(std::time::Duration::from_secs(5), sub.recv_async()).await.unwrap().unwrap();
+            got.push((r.key_expr().as_str().to_string(), r.payload().to_bytes().into_owned()));
+        }
+        assert_eq!(got, [("wf/t/a".to_string(), vec![0; 3]), ("wf/t/b/x".to_string(), vec![1; 3]), ("wf/t/a".to_string(), vec![3; 3])]);
+        assert!(matches!(sub.try_recv(), Ok(None)), "wf/t/c is not subscribed");
+    }
 }

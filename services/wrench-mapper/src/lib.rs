@@ -431,7 +431,7 @@ async fn flush(sel: &mut Selector, active_pub: &mut Pub, log: &mut SwitchLog, in
 /// its instance (it keeps it from being swapped to for a while).
 #[allow(clippy::too_many_arguments)]
 async fn on_sample(
-    s: &zenoh::sample::Sample,
+    s: &wrenchflow_bus::Received,
     prefix: &str,
     config: &MapperConfig,
     sel: &mut Selector,

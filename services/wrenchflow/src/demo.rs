@@ -57,7 +57,7 @@ pub struct DemoOptions {
 }
 
 /// A subscriber with a FIFO, drained between the phases.
-type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+type Sub = wrenchflow_bus::Subscription;
 
 #[derive(Default)]
 struct Collected {

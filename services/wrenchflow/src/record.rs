@@ -51,23 +51,10 @@ pub async fn record(session: Session, mut config: RecordConfig, shutdown: Cancel
         Recorder::create(&config.output, RecorderOptions { flush_interval: config.flush_interval, ..RecorderOptions::default() })
             .map_err(|e| anyhow::anyhow!("{}: {e}", config.output.display()))?;
     // One subscription per key expression, merged into one stream in arrival order. A full
-    // channel blocks the callback (back-pressure, as a FIFO handler does): nothing is dropped.
-    let (tx, rx) = flume::bounded::<zenoh::sample::Sample>(16384);
-    let mut subs = Vec::new();
-    for suffix in &suffixes {
-        let key = format!("{prefix}{suffix}");
-        let tx = tx.clone();
-        let sub = session
-            .declare_subscriber(key.clone())
-            .callback(move |s| {
-                let _ = tx.send(s);
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-        subs.push(sub);
-    }
-    drop(tx);
-    let key = suffixes.iter().map(|s| format!("{prefix}{s}")).collect::<Vec<_>>().join(", ");
+    // FIFO blocks Zenoh's receive thread (back-pressure): nothing is dropped.
+    let keys: Vec<String> = suffixes.iter().map(|s| format!("{prefix}{s}")).collect();
+    let rx = wrenchflow_bus::subscribe_all(&session, &keys).await?;
+    let key = keys.join(", ");
     // Announced after the subscription exists, so a source waiting for it loses nothing.
     let _token = match &config.robot {
         Some(r) => Some(
