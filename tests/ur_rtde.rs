@@ -229,20 +229,43 @@ fn rtde_graph(dir: &Path, base: u16, rtde: u16, dash: u16, limits: &str) -> Path
 /// under test stops the graph.
 const NO_LIMIT_TRIPS: &str = "force_limit = 1000.0\njoint_torque_limit = [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]";
 
+/// A graph over RTDE against `ur-replay` of the recording (started with `server_args`),
+/// the monitor's limits `limits`, and a session of the test's own on its hub.
+struct RtdeGraph {
+    p: Vec<u16>,
+    srv: UrReplay,
+    up: Up,
+    watch: zenoh::Session,
+    dir: PathBuf,
+}
+
+impl RtdeGraph {
+    async fn start(tag: &str, server_args: &[&str], limits: &str) -> RtdeGraph {
+        let p = ports(24);
+        let srv = server(&fixture(RECORDING), p[0], p[1], server_args);
+        let dir = std::env::temp_dir().join(format!("wf-ur-{tag}-{}", std::process::id()));
+        let graph = rtde_graph(&dir, p[2], p[0], p[1], limits);
+        let up = Up::start(&["--graph", graph.to_str().unwrap()]);
+        let watch = session(&node_args(p[20], Some(p[2]))).await;
+        RtdeGraph { p, srv, up, watch, dir }
+    }
+}
+
+impl Drop for RtdeGraph {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_safety_stop_reaches_the_controller_within_5_ms_and_its_protective_stop_is_held() {
     let _one = SERIAL.lock().await;
-    let file = fixture(RECORDING);
-    let p = ports(24);
-    let srv = server(&file, p[0], p[1], &["--loop"]);
-    let dir = std::env::temp_dir().join(format!("wf-ur-stop-{}", std::process::id()));
     // 1 N: the first estimate over noise stops the arm.
-    let graph = rtde_graph(&dir, p[2], p[0], p[1], "force_limit = 1.0");
-    let up = Up::start(&["--graph", graph.to_str().unwrap()]);
-    let watch = session(&node_args(p[20], Some(p[2]))).await;
-    let (stops, _a) = log::<StopCommand>(&watch, "wf/ur5/safety/stop").await;
-    let (joints, _b) = log::<JointState>(&watch, "wf/ur5/joint_state").await;
-    let (faults, _c) = log::<SafetyEvent>(&watch, "wf/ur5/drive/fault").await;
+    let g = RtdeGraph::start("stop", &["--loop"], "force_limit = 1.0").await;
+    let (srv, up, watch) = (&g.srv, &g.up, &g.watch);
+    let (stops, _a) = log::<StopCommand>(watch, "wf/ur5/safety/stop").await;
+    let (joints, _b) = log::<JointState>(watch, "wf/ur5/joint_state").await;
+    let (faults, _c) = log::<SafetyEvent>(watch, "wf/ur5/drive/fault").await;
     let _token = watch.liveliness().declare_token("wf/ur5/alive/collector/test").await.unwrap();
     wait_until("a stop order", Duration::from_secs(90), || stops.lock().unwrap().iter().any(|c| c.stop)).await;
     let order = stops.lock().unwrap().iter().find(|c| c.stop).cloned().unwrap();
@@ -267,7 +290,6 @@ async fn a_safety_stop_reaches_the_controller_within_5_ms_and_its_protective_sto
     assert!(joints.lock().unwrap()[since..].iter().all(|j| j.holding), "held while the controller is stopped");
     let logged = up.err.lock().unwrap().iter().any(|l| l.contains("ms after the monitor's decision"));
     assert!(logged, "the bridge logs the decision → command time");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The operator's recovery: unlock the protective stop and play on the controller (its
@@ -291,15 +313,10 @@ async fn recover(watch: &zenoh::Session, dash: u16) -> String {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_controller_s_own_stop_and_a_lost_connection_are_held_and_reported_until_a_reset() {
     let _one = SERIAL.lock().await;
-    let file = fixture(RECORDING);
-    let p = ports(24);
     // The controller stops the arm by itself 8 s into the stream (a UR's own collision
     // detection), once the graph is up.
-    let mut srv = server(&file, p[0], p[1], &["--loop", "--protective-stop-at", "8"]);
-    let dir = std::env::temp_dir().join(format!("wf-ur-lost-{}", std::process::id()));
-    let graph = rtde_graph(&dir, p[2], p[0], p[1], NO_LIMIT_TRIPS);
-    let _up = Up::start(&["--graph", graph.to_str().unwrap()]);
-    let watch = session(&node_args(p[20], Some(p[2]))).await;
+    let mut g = RtdeGraph::start("lost", &["--loop", "--protective-stop-at", "8"], NO_LIMIT_TRIPS).await;
+    let (p, watch) = (g.p.clone(), g.watch.clone());
     let (joints, _b) = log::<JointState>(&watch, "wf/ur5/joint_state").await;
     let (faults, _c) = log::<SafetyEvent>(&watch, "wf/ur5/drive/fault").await;
     let (states, _d) = log::<SafetyState>(&watch, "wf/ur5/safety/state").await;
@@ -334,11 +351,11 @@ async fn the_controller_s_own_stop_and_a_lost_connection_are_held_and_reported_u
     assert!(reply.starts_with("reset"), "{reply}");
     let n = count(&joints);
     wait_until("the arm released", Duration::from_secs(5), || joints.lock().unwrap()[n..].iter().any(|j| !j.holding)).await;
-    srv.wait_for("input_bit_register_64=Bool(false)", Duration::from_secs(5));
+    g.srv.wait_for("input_bit_register_64=Bool(false)", Duration::from_secs(5));
 
     // 2. The controller goes away: held and reported; the stream stops.
     let n_faults = faults.lock().unwrap().len();
-    srv.kill();
+    g.srv.kill();
     let cut = Instant::now();
     wait_until("a drive fault for the lost connection", Duration::from_secs(5), || {
         faults.lock().unwrap()[n_faults..].iter().any(|f| f.cause() == StopCause::DriveFault && f.detail.contains("RTDE"))
@@ -354,29 +371,23 @@ async fn the_controller_s_own_stop_and_a_lost_connection_are_held_and_reported_u
     // stop bit, sent again on the new connection, stops the "controller" too) until the
     // operator's recovery.
     let n = count(&joints);
-    let srv = server(&file, p[0], p[1], &["--loop"]);
+    g.srv = server(&fixture(RECORDING), p[0], p[1], &["--loop"]);
     wait_until("joint states after the reconnect", Duration::from_secs(10), || count(&joints) > n + 100).await;
     assert!(joints.lock().unwrap()[n..].iter().all(|j| j.holding), "held after the reconnect, before any reset");
-    srv.wait_for("input_bit_register_64=Bool(true)", Duration::from_secs(5));
+    g.srv.wait_for("input_bit_register_64=Bool(true)", Duration::from_secs(5));
     let reply = recover(&watch, p[1]).await;
     assert!(reply.starts_with("reset"), "{reply}");
     let n = count(&joints);
     wait_until("the arm released", Duration::from_secs(5), || joints.lock().unwrap()[n..].iter().any(|j| !j.holding)).await;
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bridge_that_fell_behind_the_stream_holds_for_its_old_packages() {
     let _one = SERIAL.lock().await;
-    let file = fixture(RECORDING);
-    let p = ports(24);
-    let _srv = server(&file, p[0], p[1], &["--loop"]);
-    let dir = std::env::temp_dir().join(format!("wf-ur-late-{}", std::process::id()));
-    let graph = rtde_graph(&dir, p[2], p[0], p[1], NO_LIMIT_TRIPS);
-    let up = Up::start(&["--graph", graph.to_str().unwrap()]);
-    let watch = session(&node_args(p[20], Some(p[2]))).await;
-    let (joints, _b) = log::<JointState>(&watch, "wf/ur5/joint_state").await;
-    let (faults, _c) = log::<SafetyEvent>(&watch, "wf/ur5/drive/fault").await;
+    let g = RtdeGraph::start("late", &["--loop"], NO_LIMIT_TRIPS).await;
+    let (up, watch) = (&g.up, &g.watch);
+    let (joints, _b) = log::<JointState>(watch, "wf/ur5/joint_state").await;
+    let (faults, _c) = log::<SafetyEvent>(watch, "wf/ur5/drive/fault").await;
     let _token = watch.liveliness().declare_token("wf/ur5/alive/collector/test").await.unwrap();
     wait_until("joint states over RTDE", Duration::from_secs(90), || joints.lock().unwrap().len() > 50).await;
     assert!(faults.lock().unwrap().is_empty(), "no fault before the stall: {:?}", faults.lock().unwrap());
@@ -396,7 +407,6 @@ async fn a_bridge_that_fell_behind_the_stream_holds_for_its_old_packages() {
     let n = joints.lock().unwrap().len();
     wait_until("joint states after the stall", Duration::from_secs(5), || joints.lock().unwrap().len() > n + 20).await;
     assert!(joints.lock().unwrap()[n..].iter().all(|j| j.holding), "held after the stall, until a reset");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
