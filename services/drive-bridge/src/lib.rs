@@ -258,7 +258,7 @@ async fn bridge(
                             }
                             StopChange::Stopped => tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered"),
                             StopChange::Reset => tracing::info!(stop_id = c.stop_id, "protective stop reset"),
-                            StopChange::Unchanged => {}
+                            StopChange::Unchanged | StopChange::Late => {}
                         }
                         if let (StopChange::Stopped, Some(st)) = (change, &stopper) {
                             let why = format!("wrenchflow stop {}: {}", c.stop_id, c.detail);
@@ -288,7 +288,29 @@ async fn bridge(
                 let latched_now = {
                     let mut h = lock(&hold);
                     let before = h.latched();
-                    h.on_safety_state(st.as_ref(), mono());
+                    let change = h.on_safety_state(st.as_ref(), mono());
+                    if let Some(st) = &st {
+                        // The same words as the order's: the order of this stop, arriving
+                        // after its state, changes nothing and logs nothing.
+                        let orderly = st.last_event.as_ref().is_some_and(|e| wrenchflow_core::safety::is_orderly_end(e.cause()));
+                        match change {
+                            StopChange::Stopped if orderly => {
+                                tracing::info!(stop_id = st.stop_id, "holding: the monitor's state says the graph ends")
+                            }
+                            StopChange::Stopped => {
+                                tracing::warn!(stop_id = st.stop_id, "protective stop ordered (seen first in the monitor's state)")
+                            }
+                            StopChange::Late => tracing::info!(
+                                stop_id = st.stop_id,
+                                "holding until the monitor's next state: a stopped state of stop {} came after its reset",
+                                st.stop_id
+                            ),
+                            StopChange::Reset => {
+                                tracing::info!(stop_id = st.stop_id, "protective stop reset (the monitor runs past it)")
+                            }
+                            StopChange::Unchanged => {}
+                        }
+                    }
                     !before && h.latched()
                 };
                 if let (true, Some(stopper), Some(st)) = (latched_now, &stopper, &st) {

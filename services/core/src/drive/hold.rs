@@ -30,6 +30,8 @@ pub struct HoldLogic {
     /// The drive itself faulted (a live drive lost, stale, or stopped by its controller):
     /// held until a reset order, whatever the drive does in between.
     drive_fault: bool,
+    /// The stop id the latest reset order released.
+    reset_id: Option<u64>,
 }
 
 /// What the bridge does before its next source step.
@@ -50,6 +52,9 @@ pub enum StopChange {
     Stopped,
     Reset,
     Unchanged,
+    /// A stopped state of a stop already reset, queued before the reset: held until the
+    /// monitor's next running state (not a new stop).
+    Late,
 }
 
 impl HoldLogic {
@@ -68,6 +73,7 @@ impl HoldLogic {
             heartbeat_lost: false,
             monitor_left: false,
             drive_fault: false,
+            reset_id: None,
         }
     }
 
@@ -93,6 +99,7 @@ impl HoldLogic {
             self.latched_by_state = false;
             self.stop_id = c.stop_id;
             self.pending_ack = Some(c.stop_id);
+            self.reset_id = Some(c.stop_id);
             change
         } else {
             StopChange::Unchanged
@@ -124,21 +131,31 @@ impl HoldLogic {
     /// queues, so a state of a stop already reset can arrive after the reset, and with no
     /// order behind it nothing else would ever release it (the monitor answers a reset
     /// with "nothing to reset"). A stop latched by an order waits for a reset order.
-    pub fn on_safety_state(&mut self, state: Option<&SafetyState>, now_s: f64) {
+    ///
+    /// Returns how it changed the latch: a stop latched here is the same stop as the order
+    /// behind it (same id), which then changes nothing, so the bridge logs it from here.
+    pub fn on_safety_state(&mut self, state: Option<&SafetyState>, now_s: f64) -> StopChange {
         self.last_heartbeat_s = Some(now_s);
-        if let Some(st) = state {
-            // Held like a lost heartbeat (until a monitor speaks again), but not a fault.
-            self.monitor_left = st.last_event.as_ref().is_some_and(|e| e.cause == StopCause::Shutdown as i32);
-            let stopped = st.mode == SafetyMode::ProtectiveStop as i32;
-            if stopped && !self.stop_ordered {
-                self.stop_ordered = true;
-                self.latched_by_state = true;
-                self.stop_id = st.stop_id;
-                self.pending_ack = Some(st.stop_id);
-            } else if st.mode == SafetyMode::Running as i32 && self.latched_by_state && st.stop_id >= self.stop_id {
-                self.stop_ordered = false;
-                self.latched_by_state = false;
+        let Some(st) = state else { return StopChange::Unchanged };
+        // Held like a lost heartbeat (until a monitor speaks again), but not a fault.
+        self.monitor_left = st.last_event.as_ref().is_some_and(|e| e.cause == StopCause::Shutdown as i32);
+        let stopped = st.mode == SafetyMode::ProtectiveStop as i32;
+        if stopped && !self.stop_ordered {
+            self.stop_ordered = true;
+            self.latched_by_state = true;
+            self.stop_id = st.stop_id;
+            self.pending_ack = Some(st.stop_id);
+            if self.reset_id == Some(st.stop_id) {
+                StopChange::Late
+            } else {
+                StopChange::Stopped
             }
+        } else if st.mode == SafetyMode::Running as i32 && self.latched_by_state && st.stop_id >= self.stop_id {
+            self.stop_ordered = false;
+            self.latched_by_state = false;
+            StopChange::Reset
+        } else {
+            StopChange::Unchanged
         }
     }
 
@@ -249,6 +266,23 @@ mod tests {
     }
 
     #[test]
+    fn a_stop_seen_first_in_the_state_is_reported_there_and_its_order_changes_nothing() {
+        // States and orders come in two queues: the state of a stop can be handled before
+        // its order, and the stop must still be reported once (the fault campaign times
+        // the cell ↔ PC cut from that line).
+        let mut h = HoldLogic::new(None, 0.0);
+        let st = SafetyState { mode: SafetyMode::ProtectiveStop as i32, stop_id: 9, ..Default::default() };
+        assert_eq!(h.on_safety_state(Some(&st), 0.0), StopChange::Stopped);
+        assert_eq!(h.on_safety_state(Some(&st), 0.01), StopChange::Unchanged, "reported once");
+        assert_eq!(h.on_stop(&stop(true, 9)), StopChange::Unchanged, "the same stop");
+        assert!(h.poll(0.02).hold);
+        assert_eq!(h.on_stop(&stop(false, 9)), StopChange::Reset);
+        let run = SafetyState { mode: SafetyMode::Running as i32, stop_id: 9, ..Default::default() };
+        assert_eq!(h.on_safety_state(Some(&run), 0.03), StopChange::Unchanged, "released by its order already");
+        assert!(!h.poll(0.03).hold);
+    }
+
+    #[test]
     fn a_late_stopped_state_of_a_reset_stop_is_released_by_the_next_running_state() {
         let stopped = |id| SafetyState { mode: SafetyMode::ProtectiveStop as i32, stop_id: id, ..Default::default() };
         let running = |id| SafetyState { mode: SafetyMode::Running as i32, stop_id: id, ..Default::default() };
@@ -257,7 +291,7 @@ mod tests {
         h.on_stop(&stop(false, 3));
         assert!(!h.poll(0.0).hold, "reset");
         // A state queued before the reset, handled after it.
-        h.on_safety_state(Some(&stopped(3)), 0.01);
+        assert_eq!(h.on_safety_state(Some(&stopped(3)), 0.01), StopChange::Late, "not a new stop");
         assert!(h.poll(0.01).hold, "a stopped state latches (its order may be lost)");
         h.on_safety_state(Some(&running(2)), 0.02);
         assert!(h.poll(0.02).hold, "an older running state is no release");
