@@ -78,6 +78,11 @@ impl Pub {
         self.inner.put(msg.encode_to_vec()).await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", self.inner.key_expr()))
     }
 
+    /// Publishes bytes as they are (the latency bench's relays: no message, the same QoS).
+    pub async fn put_bytes(&mut self, bytes: Vec<u8>) -> anyhow::Result<()> {
+        self.inner.put(bytes).await.map_err(|e| anyhow::anyhow!("publishing on {}: {e}", self.inner.key_expr()))
+    }
+
     pub fn key(&self) -> &str {
         self.inner.key_expr().as_str()
     }

@@ -12,6 +12,7 @@ pub mod deploy;
 pub mod estimate;
 pub mod graph;
 pub mod identify;
+pub mod latency;
 pub mod record;
 pub mod run;
 pub mod soak;

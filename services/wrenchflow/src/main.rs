@@ -295,6 +295,14 @@ enum BenchCommand {
     /// stages' counters, every process's resident memory flat (growth after the first
     /// minute), the rate held, no protective stop; a table, exit code 1 when a bar is missed.
     Soak(wrenchflow::soak::SoakArgs),
+    /// The graph's latency against a bare Zenoh relay chain of the same shape, in one run:
+    /// N rounds, each the graph as processes, the bare chain and the graph in one process;
+    /// per hop, per stage and end to end (drive sample → safety decision, → joint
+    /// command): p50, p99, p99.9, max, the ratio to the bare chain, CPU per process.
+    Latency(wrenchflow::latency::LatencyArgs),
+    /// One link of `bench latency`'s bare chain (started by it).
+    #[command(hide = true)]
+    Relay(wrenchflow::latency::RelayArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -473,6 +481,21 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             if !report.passed() {
                 std::process::exit(1);
             }
+        }
+        Command::Bench { command: Some(BenchCommand::Latency(args)), .. } => {
+            let shutdown = CancellationToken::new();
+            cancel_on_signal(shutdown.clone());
+            let report = wrenchflow::latency::latency(&args, shutdown).await?;
+            if args.json {
+                outln!("{}", report.to_json());
+            } else {
+                outln!("{report}");
+            }
+        }
+        Command::Bench { command: Some(BenchCommand::Relay(args)), .. } => {
+            let shutdown = CancellationToken::new();
+            cancel_on_signal(shutdown.clone());
+            wrenchflow::latency::relay(&args, shutdown).await?;
         }
         Command::Bench { command: None, graph, input, passes } => {
             let g = wrenchflow::graph::Graph::load(&graph)?;
