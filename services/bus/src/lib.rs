@@ -151,8 +151,14 @@ pub async fn subscribe(session: &Session, key: String) -> anyhow::Result<Subscri
 pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result<Subscription> {
     let (tx, rx) = flume::bounded(SUBSCRIPTION_DEPTH);
     let mut subscribers = Vec::with_capacity(keys.len());
+    // The deepest the queue has been: a new power of two from 256 up is logged, so a
+    // stage that fell behind its input says so, and by how much.
+    let high_water = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let names = keys.join(", ");
     for key in keys {
         let tx = tx.clone();
+        let high_water = high_water.clone();
+        let names = names.clone();
         let subscriber = session
             .declare_subscriber(key.clone())
             .callback(move |s: zenoh::sample::Sample| {
@@ -160,6 +166,10 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
                 let r = Received { key_expr: s.key_expr().clone().into_owned(), payload, timestamp: s.timestamp().copied() };
                 // Blocks Zenoh's receive thread when full: back-pressure, as Zenoh's own FIFO does.
                 let _ = tx.send(r);
+                let depth = tx.len();
+                if depth >= 256 && depth.is_power_of_two() && high_water.fetch_max(depth, std::sync::atomic::Ordering::Relaxed) < depth {
+                    tracing::info!(depth, "{depth} samples queued on {names}: this stage fell behind its input");
+                }
             })
             .await
             .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))?;

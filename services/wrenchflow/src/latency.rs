@@ -234,7 +234,8 @@ type Trace = Vec<(String, u64, u64)>;
 #[derive(Debug, Default)]
 struct Collected {
     values: BTreeMap<String, Vec<f64>>,
-    seqs: BTreeMap<&'static str, (u64, u64, u64)>,
+    /// The distinct seqs seen at each end.
+    seqs: BTreeMap<&'static str, std::collections::BTreeSet<u64>>,
 }
 
 impl Collected {
@@ -255,8 +256,7 @@ impl Collected {
                 self.values.entry("drive sample → mapper received (3 hops)".into()).or_default().push(us(first.2, m.1));
             }
         }
-        let e = self.seqs.entry(end).or_insert((u64::MAX, 0, 0));
-        *e = (e.0.min(seq), e.1.max(seq), e.2 + 1);
+        self.seqs.entry(end).or_default().insert(seq);
     }
 }
 
@@ -281,7 +281,7 @@ pub struct RunReport {
     pub metrics: BTreeMap<String, Percentiles>,
     /// % of one core over the measured window, per process (in-process: this one).
     pub cpu: BTreeMap<String, f64>,
-    /// samples seen at each end, and the seq gaps among them.
+    /// Distinct seqs seen at each end, and how many are missing between the first and the last.
     pub ends: BTreeMap<String, (u64, u64)>,
 }
 
@@ -752,7 +752,18 @@ fn run_report(mode: Mode, round: usize, c: Collected, cpu: BTreeMap<String, f64>
         round,
         metrics: c.values.iter().map(|(k, v)| (k.clone(), percentiles(v))).collect(),
         cpu,
-        ends: c.seqs.iter().map(|(k, (lo, hi, n))| (k.to_string(), (*n, (hi - lo + 1).saturating_sub(*n)))).collect(),
+        ends: c
+            .seqs
+            .iter()
+            .map(|(k, s)| {
+                let n = s.len() as u64;
+                let span = match (s.first(), s.last()) {
+                    (Some(lo), Some(hi)) => hi - lo + 1,
+                    _ => 0,
+                };
+                (k.to_string(), (n, span - n))
+            })
+            .collect(),
     }
 }
 
