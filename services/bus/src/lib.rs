@@ -167,8 +167,12 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
                 // Blocks Zenoh's receive thread when full: back-pressure, as Zenoh's own FIFO does.
                 let _ = tx.send(r);
                 let depth = tx.len();
-                if depth >= 256 && depth.is_power_of_two() && high_water.fetch_max(depth, std::sync::atomic::Ordering::Relaxed) < depth {
-                    tracing::info!(depth, "{depth} samples queued on {names}: this stage fell behind its input");
+                if depth >= 256 {
+                    // The largest power of two reached (the queue may pass one between two looks).
+                    let level = 1usize << (usize::BITS - 1 - depth.leading_zeros());
+                    if high_water.fetch_max(level, std::sync::atomic::Ordering::Relaxed) < level {
+                        tracing::info!(depth = level, "{level} samples queued on {names}: this stage fell behind its input");
+                    }
                 }
             })
             .await
