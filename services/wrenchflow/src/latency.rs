@@ -264,6 +264,31 @@ fn graph_trace(h: &Header) -> Trace {
     h.trace.iter().map(|s| (s.stage.clone(), s.received_ns, s.sent_ns)).collect()
 }
 
+/// Collects the traces of the samples on `key` as the chain's `end`.
+async fn end_subscriber<M: Message + Default + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    g: Arc<Mutex<Gather>>,
+    end: &'static str,
+    header: fn(M) -> Option<Header>,
+) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            let Some(h) = M::decode(&*s.payload().to_bytes()).ok().and_then(header) else { return };
+            // A state no sample caused (the monitor's heartbeat) carries its stamp alone.
+            if h.trace.len() < 2 {
+                return;
+            }
+            let mut g = lock(&g);
+            if g.counts(h.stamp_ns) {
+                g.collected.add(end, h.seq, &graph_trace(&h));
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
+}
+
 /// The relay chain's stages, slot by slot, named as the graph's so the tables line up.
 const CHAIN: [&str; 5] = [stage::DRIVE_BRIDGE, stage::DYNAMICS, stage::ESTIMATOR, stage::WRENCH_MAPPER, stage::SAFETY_MONITOR];
 
@@ -529,34 +554,10 @@ async fn run_graph(
     let keys = Keys::new(&graph.wire_name()?);
     wait_gone(session, &keys.alive_all()).await?;
     let g = Arc::new(Mutex::new(Gather::new(args.warmup)));
-    let g1 = g.clone();
-    let _state = session
-        .declare_subscriber(keys.safety_state())
-        .callback(move |s| {
-            let Ok(st) = SafetyState::decode(&*s.payload().to_bytes()) else { return };
-            let Some(h) = st.header else { return };
-            let mut g = lock(&g1);
-            if h.trace.len() > 1 && h.trace.iter().any(|t| t.stage == stage::SAFETY_MONITOR) && g.counts(h.stamp_ns) {
-                g.collected.add("decision", h.seq, &graph_trace(&h));
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.safety_state()))?;
-    let g2 = g.clone();
-    let _cmd = session
-        .declare_subscriber(keys.cmd_joint())
-        .callback(move |s| {
-            let Ok(c) = JointCommand::decode(&*s.payload().to_bytes()) else { return };
-            let Some(h) = c.header else { return };
-            let mut g = lock(&g2);
-            if g.counts(h.stamp_ns) {
-                g.collected.add("command", h.seq, &graph_trace(&h));
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.cmd_joint()))?;
+    let _state = end_subscriber::<SafetyState>(session, keys.safety_state(), g.clone(), "decision", |m| m.header).await?;
+    let _cmd = end_subscriber::<JointCommand>(session, keys.cmd_joint(), g.clone(), "command", |m| m.header).await?;
     // The sizes of what the stages put on the wire, for the bare chain: taken in the
-    // warm-up only (a subscriber more is load more).
+    // warm-up only (a subscriber more is load more), then undeclared.
     let mut probes = Vec::new();
     if probe_sizes {
         for (name, key) in [
@@ -592,6 +593,7 @@ async fn run_graph(
             _ = tokio::time::sleep(Duration::from_millis(50)) => {}
         }
         if lock(&g).measuring() {
+            probes.clear();
             let mut procs = running.pids();
             if in_process {
                 procs.push(("this process".into(), own));
