@@ -531,6 +531,14 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Waits one poll of a run (processes, the warm-up's end); false once interrupted.
+async fn tick(shutdown: &CancellationToken) -> bool {
+    tokio::select! {
+        _ = shutdown.cancelled() => false,
+        _ = tokio::time::sleep(Duration::from_millis(50)) => true,
+    }
+}
+
 /// Waits until no liveliness token of `keyexpr` is left (the previous run's stages gone).
 async fn wait_gone(session: &zenoh::Session, keyexpr: &str) -> anyhow::Result<()> {
     let until = Instant::now() + Duration::from_secs(20);
@@ -587,11 +595,7 @@ async fn run_graph(
     let mut running = Running::start(graph, session, &[], in_process, &[])?;
     let own = std::process::id();
     let mut cpu = CpuWindow::default();
-    loop {
-        tokio::select! {
-            _ = shutdown.cancelled() => break,
-            _ = tokio::time::sleep(Duration::from_millis(50)) => {}
-        }
+    while tick(shutdown).await {
         if lock(&g).measuring() {
             probes.clear();
             let mut procs = running.pids();
@@ -722,11 +726,7 @@ async fn run_bare(
     }
     relays.0.insert(0, spawn(stage::DRIVE_BRIDGE, 0, src)?);
     let mut cpu = CpuWindow::default();
-    loop {
-        tokio::select! {
-            _ = shutdown.cancelled() => break,
-            _ = tokio::time::sleep(Duration::from_millis(50)) => {}
-        }
+    while tick(shutdown).await {
         if lock(&g).measuring() {
             let procs: Vec<(String, u32)> = relays.0.iter().map(|(n, c)| (format!("relay {n}"), c.id())).collect();
             cpu.sample(&procs);
