@@ -32,12 +32,14 @@ fn bench_latency_measures_every_mode_at_both_ends() {
     assert_eq!(modes, ["process", "bare", "in-process"]);
     for run in runs {
         let mode = run["mode"].as_str().unwrap();
-        // 2 s at 1 kHz after the warm-up: every drive sample reaches a decision (the
-        // monitor's state may be dropped on a congested link by design, a few at most).
+        // 2 s at 1 kHz after the warm-up: the decisions span the window's 2 000 drive
+        // samples; the monitor's state is dropped on a congested link by design (a loaded
+        // machine lost 20 of 2 000), so most, not all, are measured.
         let e = &run["ends"]["decision"];
         let n = e["samples"].as_u64().unwrap_or(0);
-        assert!((1950..=2001).contains(&n), "{mode}: {n} decisions in 2 s at 1 kHz: {run}");
-        assert!(e["seq_gaps"].as_u64().is_some_and(|g| g <= 10), "{mode}: decisions lost: {run}");
+        let span = n + e["seq_gaps"].as_u64().unwrap_or(u64::MAX / 2);
+        assert!((1990..=2002).contains(&span), "{mode}: decisions over 2 s at 1 kHz: {run}");
+        assert!(n >= 1900, "{mode}: {n} of {span} decisions measured: {run}");
         // The controller commands only while in contact (the bare chain's relay: always).
         assert!(run["ends"]["command"]["samples"].as_u64().unwrap_or(0) > 100, "{mode}: commands measured: {run}");
         let m = &run["metrics"];
