@@ -29,10 +29,15 @@ fn joint_state_seqs(path: &std::path::Path) -> (Vec<u64>, usize, bool, u64) {
 }
 
 fn start_recorder(port: u16, hub: u16, out: &std::path::Path) -> Proc {
+    start_recorder_with(port, hub, out, &[])
+}
+
+fn start_recorder_with(port: u16, hub: u16, out: &std::path::Path, extra: &[&str]) -> Proc {
     // Subcommand flags come after the subcommand.
     let mut v = vec!["record".to_string()];
     v.extend(node_args(port, Some(hub)).to_cli().unwrap());
     v.extend(args(&["--name", "ur5", "--flush-ms", "200", "-o", out.to_str().unwrap()]));
+    v.extend(args(extra));
     Proc::spawn("wrenchflow", &v)
 }
 
@@ -72,6 +77,40 @@ fn no_sample_lost_at_1khz_over_60s() {
     assert_eq!(seqs.len(), 60_000, "joint states recorded");
     assert!(seqs.iter().enumerate().all(|(i, s)| *s == i as u64 + 1), "contiguous sequence");
     assert_eq!(truths, 60_000);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_recording_split_by_size_is_whole_files_that_lose_nothing_between_them() {
+    let dir = std::env::temp_dir().join(format!("wf-rec-split-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("split.mcap");
+    let p = ports(2);
+    let mut rec = start_recorder_with(p[0], p[1], &out, &["--split-mb", "2"]);
+    let mut bridge = start_bridge(p[1], p[0], 20);
+    let exit = bridge.wait_timeout(Duration::from_secs(90)).expect("bridge finished");
+    assert!(exit.success());
+    std::thread::sleep(Duration::from_millis(500));
+    rec.signal("INT");
+    let exit = rec.wait_timeout(Duration::from_secs(20)).expect("recorder finished");
+    assert!(exit.success(), "recorder exit {exit:?}");
+
+    assert!(!out.exists(), "a split recording is its parts only");
+    let parts = wrenchflow::record::parts(&out);
+    assert!(parts.len() >= 3, "20 s at 1 kHz in 2 MB parts: {} parts", parts.len());
+    let mut all = Vec::new();
+    for (k, part) in parts.iter().enumerate() {
+        let (seqs, _, truncated, _) = joint_state_seqs(part);
+        assert!(!truncated, "part {k} ({}) is a finished file", part.display());
+        if k + 1 < parts.len() {
+            // Split after the chunk that passed the size: at most a chunk (1 MiB) over.
+            let size = std::fs::metadata(part).unwrap().len();
+            assert!((2_000_000..2_000_000 + 1_200_000).contains(&size), "part {k}: {size} bytes");
+        }
+        all.extend(seqs);
+    }
+    assert_eq!(all.len(), 20_000, "joint states over all parts");
+    assert!(all.iter().enumerate().all(|(i, s)| *s == i as u64 + 1), "contiguous across the parts");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -33,7 +33,7 @@ pub fn decode<M: Message + Default>(key: &str, payload: &[u8]) -> Result<M, Stri
 /// the offline estimate sample for sample. No *reader* can hold a stage up, though: the
 /// hub drops for every link it serves ([`HUB_EGRESS_DROP`]), so a slow client of the hub
 /// loses its own samples, seen as gaps in their sequence numbers (docs/security.md).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Qos {
     /// Samples of the data path: reliable, blocking on congestion, data priority.
     Data,
@@ -159,6 +159,7 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
         let tx = tx.clone();
         let high_water = high_water.clone();
         let names = names.clone();
+        let received = std::sync::atomic::AtomicU64::new(0);
         let subscriber = session
             .declare_subscriber(key.clone())
             .callback(move |s: zenoh::sample::Sample| {
@@ -166,6 +167,10 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
                 let r = Received { key_expr: s.key_expr().clone().into_owned(), payload, timestamp: s.timestamp().copied() };
                 // Blocks Zenoh's receive thread when full: back-pressure, as Zenoh's own FIFO does.
                 let _ = tx.send(r);
+                // `len` takes the channel's lock again: looked at every 64th sample only.
+                if received.fetch_add(1, std::sync::atomic::Ordering::Relaxed) % 64 != 0 {
+                    return;
+                }
                 let depth = tx.len();
                 if depth >= 256 {
                     // The largest power of two reached (the queue may pass one between two looks).

@@ -20,4 +20,5 @@ pub mod msg;
 pub mod safety;
 pub mod seq;
 pub mod stage;
+pub mod sync;
 pub mod time;

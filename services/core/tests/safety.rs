@@ -394,3 +394,58 @@ fn invalid_configs_are_refused() {
         assert!(SafetyMonitor::new(c, now(0.0)).is_err());
     }
 }
+
+/// A wrench stamped by the source at `stamp_s` of the wall clock of `now`.
+fn stamped(seq: u64, t: f64, stamp_s: f64) -> Wrench {
+    let mut w = wrench(seq, t, 0.0);
+    w.header.as_mut().unwrap().stamp_ns = (stamp_s * 1e9) as u64 + 1_000_000_000;
+    w
+}
+
+#[test]
+fn a_stream_that_keeps_arriving_but_late_is_a_stale_input_stop_and_refuses_reset_until_fresh() {
+    let mut m = monitor(MonitorConfig::default());
+    // 30 ms behind its stamp every sample: inside the 50 ms max age, no stop.
+    for k in 0..100u64 {
+        let t = k as f64 * DT;
+        assert!(m.on_wrench(&stamped(k + 1, t, t - 0.030), now(t)).is_none(), "sample {k} 30 ms old stopped");
+    }
+    // Falling behind by 1 ms a sample: the first one past 50 ms stops, although samples
+    // never stop arriving (the silence deadline alone would not see it).
+    let mut hit = None;
+    for k in 100..200u64 {
+        let t = k as f64 * DT;
+        let lag = 0.0305 + (k - 99) as f64 * 0.001;
+        if let Some(ev) = m.on_wrench(&stamped(k + 1, t, t - lag), now(t)) {
+            hit.get_or_insert((k, ev));
+        }
+    }
+    let (k, ev) = hit.expect("a stop on age");
+    assert_eq!(k, 119, "the stop came at the wrong sample: {}", ev.detail);
+    assert_eq!(ev.cause, StopCause::StaleInput as i32);
+    assert!(ev.detail.contains("after its source stamp") && ev.detail.contains("max age 50.0 ms"), "{}", ev.detail);
+    assert!(m.counts().too_old >= 1);
+    ack_stop(&mut m);
+    // Still late: the reset names the rejected sample.
+    let ResetOutcome::Refused(r) = m.reset("checked", now(0.200)) else { panic!("reset granted on late samples") };
+    assert!(r.detail.contains("stale_input"), "{}", r.detail);
+    // Caught up: fresh samples clear it.
+    assert!(m.on_wrench(&stamped(201, 0.201, 0.2005), now(0.201)).is_none());
+    assert!(matches!(m.reset("caught up", now(0.201)), ResetOutcome::Reset(_)));
+}
+
+#[test]
+fn a_stamp_ahead_of_this_hosts_clock_is_a_clock_disagreement_stop_and_zero_disables_the_rule() {
+    let mut m = monitor(MonitorConfig::default());
+    assert!(m.on_wrench(&stamped(1, 0.0, 0.049), now(0.0)).is_none(), "49 ms ahead is within the tolerance");
+    let ev = m.on_wrench(&stamped(2, 0.001, 1.001), now(0.001)).expect("a stop on a stamp 1 s ahead");
+    assert_eq!(ev.cause, StopCause::StaleInput as i32);
+    assert!(ev.detail.contains("ahead of this host's clock") && ev.detail.contains("NTP"), "{}", ev.detail);
+
+    let mut off = monitor(MonitorConfig { max_age_s: 0.0, ..MonitorConfig::default() });
+    for k in 0..50u64 {
+        let t = k as f64 * DT;
+        assert!(off.on_wrench(&stamped(k + 1, t, t - 5.0), now(t)).is_none());
+    }
+    assert!(MonitorConfig { max_age_s: f64::NAN, ..MonitorConfig::default() }.validate().is_err());
+}

@@ -15,6 +15,7 @@ use wrenchflow_core::drive::{DriveError, DriveSample, DriveSource, DriveStopper,
 use wrenchflow_core::keys::stage;
 use wrenchflow_core::msg::{self, Header, JointCommand, SafetyEvent, SafetyState, SourceEnd, StopAck, StopCause, StopCommand};
 use wrenchflow_core::stage::{Stage, StageContext, StageError};
+use wrenchflow_core::sync::lock;
 use wrenchflow_core::time::now_ns;
 use zenoh::Session;
 
@@ -113,9 +114,19 @@ impl Service for DriveBridge {
     }
 }
 
-fn lock(s: &Mutex<HoldLogic>) -> std::sync::MutexGuard<'_, HoldLogic> {
-    // A poisoned lock means a subscriber task panicked; the state is still valid flags.
-    s.lock().unwrap_or_else(|e| e.into_inner())
+/// One wording for a change of the hold, whether the monitor's stop order made it or its
+/// state, which can arrive first (`via_state`).
+fn log_change(change: StopChange, stop_id: u64, orderly: bool, detail: &str, via_state: bool) {
+    let via = if via_state { " (seen first in the monitor's state)" } else { "" };
+    match change {
+        StopChange::Stopped if orderly => tracing::info!(stop_id, detail, "holding: {detail}{via}"),
+        StopChange::Stopped => tracing::warn!(stop_id, detail, "protective stop ordered{via}"),
+        StopChange::Reset => tracing::info!(stop_id, "protective stop reset{via}"),
+        StopChange::Late => {
+            tracing::info!(stop_id, "holding until the monitor's next state: a stopped state of stop {stop_id} came after its reset")
+        }
+        StopChange::Unchanged => {}
+    }
 }
 
 /// Stops the arm through the drive's own stop path at once (off the async workers: it
@@ -252,14 +263,7 @@ async fn bridge(
                     }
                     Ok(c) => {
                         let change = lock(&hold).on_stop(&c);
-                        match change {
-                            StopChange::Stopped if wrenchflow_core::safety::is_orderly_end(c.cause()) => {
-                                tracing::info!(stop_id = c.stop_id, detail = %c.detail, "holding: {}", c.detail)
-                            }
-                            StopChange::Stopped => tracing::warn!(stop_id = c.stop_id, detail = %c.detail, "protective stop ordered"),
-                            StopChange::Reset => tracing::info!(stop_id = c.stop_id, "protective stop reset"),
-                            StopChange::Unchanged | StopChange::Late => {}
-                        }
+                        log_change(change, c.stop_id, wrenchflow_core::safety::is_orderly_end(c.cause()), &c.detail, false);
                         if let (StopChange::Stopped, Some(st)) = (change, &stopper) {
                             let why = format!("wrenchflow stop {}: {}", c.stop_id, c.detail);
                             stop_arm(st.clone(), why, Some(c.time_ns), status.clone()).await;
@@ -290,26 +294,11 @@ async fn bridge(
                     let before = h.latched();
                     let change = h.on_safety_state(st.as_ref(), mono());
                     if let Some(st) = &st {
-                        // The same words as the order's: the order of this stop, arriving
-                        // after its state, changes nothing and logs nothing.
-                        let orderly = st.last_event.as_ref().is_some_and(|e| wrenchflow_core::safety::is_orderly_end(e.cause()));
-                        match change {
-                            StopChange::Stopped if orderly => {
-                                tracing::info!(stop_id = st.stop_id, "holding: the monitor's state says the graph ends")
-                            }
-                            StopChange::Stopped => {
-                                tracing::warn!(stop_id = st.stop_id, "protective stop ordered (seen first in the monitor's state)")
-                            }
-                            StopChange::Late => tracing::info!(
-                                stop_id = st.stop_id,
-                                "holding until the monitor's next state: a stopped state of stop {} came after its reset",
-                                st.stop_id
-                            ),
-                            StopChange::Reset => {
-                                tracing::info!(stop_id = st.stop_id, "protective stop reset (the monitor runs past it)")
-                            }
-                            StopChange::Unchanged => {}
-                        }
+                        // The order of this stop, arriving after its state, changes nothing
+                        // and logs nothing.
+                        let ev = st.last_event.as_ref();
+                        let orderly = ev.is_some_and(|e| wrenchflow_core::safety::is_orderly_end(e.cause()));
+                        log_change(change, st.stop_id, orderly, ev.map_or("", |e| e.detail.as_str()), true);
                     }
                     !before && h.latched()
                 };

@@ -26,6 +26,7 @@ use wrenchflow_core::keys::Keys;
 use zenoh::Session;
 
 use crate::monitor::{discover_robot, event_json, finite_or_null, Feed, Input, Watch};
+use wrenchflow_core::sync::lock;
 
 const PAGE: &str = include_str!("../assets/dashboard.html");
 const SCRIPT: &str = include_str!("../assets/dashboard.js");
@@ -178,11 +179,6 @@ pub async fn dashboard(session: Session, opts: DashboardOptions, shutdown: Cance
 }
 
 static SWAP_TIMEOUT_MS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(3000);
-
-fn lock(w: &Mutex<Watch>) -> std::sync::MutexGuard<'_, Watch> {
-    // A panic while holding the lock leaves the watch as it was: still worth showing.
-    w.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 async fn index() -> Html<&'static str> {
     Html(PAGE)

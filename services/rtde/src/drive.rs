@@ -18,6 +18,7 @@ use crate::client::{ClientError, InputWriter, RtdeClient};
 use crate::dashboard::Dashboard;
 use crate::recipe::Value;
 use crate::session::ControllerVersion;
+use wrenchflow_core::sync::lock;
 
 /// What the bridge asks the controller to stream (the recipe; UR's names).
 pub const OUTPUTS: [&str; 13] = [
@@ -99,10 +100,6 @@ pub struct UrStopper {
     timeout: Duration,
     inputs: Mutex<Inputs>,
     dashboard: Mutex<Option<Dashboard>>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl UrStopper {

@@ -79,6 +79,11 @@ pub struct SafetyArgs {
     /// Stop when no wrench sample arrives for this long, ms (tolerates non-RT scheduling).
     #[arg(long, value_name = "MS", default_value_t = 50.0)]
     pub deadline_ms: f64,
+    /// Stop when a wrench sample arrives more than this long after the drive bridge
+    /// stamped it (or stamped this far ahead of this host's clock: the hosts' clocks must
+    /// agree, by NTP or PTP), ms; 0 disables it.
+    #[arg(long, value_name = "MS", default_value_t = 50.0)]
+    pub max_age_ms: f64,
     /// Largest tolerated number of missing sequence numbers.
     #[arg(long, value_name = "N", default_value_t = 5)]
     pub seq_tolerance: u64,
@@ -106,6 +111,7 @@ impl Default for SafetyArgs {
             joint_torque_limit: Vec::new(),
             joint_torque_fraction: 0.25,
             deadline_ms: 50.0,
+            max_age_ms: 50.0,
             seq_tolerance: 5,
             startup_grace_ms: 10000.0,
             require_stage: Vec::new(),
@@ -168,6 +174,7 @@ impl SafetyArgs {
             }
         };
         monitor.deadline_s = ms("deadline-ms", self.deadline_ms, true)?;
+        monitor.max_age_s = ms("max-age-ms", self.max_age_ms, false)?;
         monitor.seq_tolerance = self.seq_tolerance;
         monitor.startup_grace_s = ms("startup-grace-ms", self.startup_grace_ms, false)?;
         monitor.required_stages = if self.require_stage.is_empty() {
@@ -289,7 +296,7 @@ impl Outputs {
         let c = mon.counts();
         let cfg = mon.config();
         self.status.set_detail(format!(
-            "mode={} stop_id={} cause={} limit={:.1} N region={} persistence={:.1} ms deadline={:.1} ms active={} |F|={:.1} N stops={} resets={} refused={} gaps={} dropped={} non_finite={} malformed={}",
+            "mode={} stop_id={} cause={} limit={:.1} N region={} persistence={:.1} ms deadline={:.1} ms max_age={:.1} ms active={} |F|={:.1} N stops={} resets={} refused={} gaps={} dropped={} too_old={} non_finite={} malformed={}",
             if mon.is_stopped() { "protective_stop" } else { "running" },
             mon.stop_id(),
             cause_name(mon.stop_cause()),
@@ -297,6 +304,7 @@ impl Outputs {
             cfg.region,
             cfg.collision.persistence_s * 1e3,
             cfg.deadline_s * 1e3,
+            cfg.max_age_s * 1e3,
             mon.active_estimator(),
             mon.force_norm(),
             c.stops,
@@ -304,6 +312,7 @@ impl Outputs {
             c.refused_resets,
             c.gaps,
             c.stale_dropped,
+            c.too_old,
             c.non_finite,
             c.malformed
         ));
@@ -359,6 +368,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
         persistence_ms = cfg.collision.persistence_s * 1e3,
         joint_limits = ?cfg.joint_torque.limits,
         deadline_ms = cfg.deadline_s * 1e3,
+        max_age_ms = cfg.max_age_s * 1e3,
         seq_tolerance = cfg.seq_tolerance,
         startup_grace_ms = cfg.startup_grace_s * 1e3,
         required = ?cfg.required_stages,

@@ -143,6 +143,12 @@ impl StageSpec {
 impl Graph {
     /// A graph with the given source and every other stage at its defaults.
     pub fn new(robot: RobotArgs, drive_bridge: BridgeArgs) -> Self {
+        let mut safety_monitor = SafetyArgs::default();
+        if drive_bridge.fast {
+            // As fast as the graph takes it, the queues fill by design: the samples' age
+            // measures that, not a stage falling behind.
+            safety_monitor.max_age_ms = 0.0;
+        }
         Graph {
             robot,
             base_port: default_port(),
@@ -150,7 +156,7 @@ impl Graph {
             dynamics: DynamicsStageArgs::default(),
             estimators: default_estimators(),
             wrench_mapper: MapperArgs::default(),
-            safety_monitor: SafetyArgs::default(),
+            safety_monitor,
             force_controller: None,
             secure: None,
             deploy: None,

@@ -25,6 +25,7 @@ use wrenchflow_core::time::now_ns;
 use crate::graph::{Graph, Health, Running};
 use crate::soak::{parse_cpu_ticks, soak_scenario};
 use crate::up::UpArgs;
+use wrenchflow_core::sync::lock;
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Mode {
@@ -93,8 +94,8 @@ pub struct RelayArgs {
     #[arg(long)]
     pub slot: usize,
     /// The QoS of what it puts (data, or heartbeat as the monitor's state).
-    #[arg(long, default_value = "data")]
-    pub qos: String,
+    #[arg(long, value_enum, default_value_t = Qos::Data)]
+    pub qos: Qos,
     /// Source only: the rate, Hz.
     #[arg(long)]
     pub rate: Option<f64>,
@@ -142,12 +143,7 @@ pub fn read_stamps(buf: &[u8]) -> Option<(u64, [(u64, u64); SLOTS])> {
 /// samples at `rate`, paced as the drive bridge paces (the same timer).
 pub async fn relay(args: &RelayArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
     let session = wrenchflow_bus::open_session(&args.zenoh).await?;
-    let qos = match args.qos.as_str() {
-        "data" => Qos::Data,
-        "heartbeat" => Qos::Heartbeat,
-        q => anyhow::bail!("--qos {q}: data or heartbeat"),
-    };
-    let mut out = Pub::declare(&session, args.to.clone(), qos).await?;
+    let mut out = Pub::declare(&session, args.to.clone(), args.qos).await?;
     if args.slot >= SLOTS {
         anyhow::bail!("--slot {}: at most {}", args.slot, SLOTS - 1);
     }
@@ -228,40 +224,88 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// One trace as (stage, received_ns, sent_ns) in chain order.
-type Trace = Vec<(String, u64, u64)>;
+/// A sample's path: (stage, received, sent) per hop, names borrowed from the sample.
+type Trace<'a> = Vec<(&'a str, u64, u64)>;
+
+/// One series of a run, found without formatting its name: the collector runs beside
+/// the graph (in one process with it in the in-process mode), and a name built per sample
+/// would be allocations the graph pays for.
+#[derive(Clone, Copy)]
+enum Metric<'a> {
+    Hop(&'a str, &'a str),
+    Step(&'a str),
+    EndToEnd(&'static str),
+    ToMapper,
+}
+
+impl Metric<'_> {
+    fn is(&self, name: &str) -> bool {
+        let rest = |prefix: &str, word: &str| name.strip_prefix(prefix).and_then(|r| r.strip_prefix(word));
+        match *self {
+            Metric::Hop(a, b) => rest("hop ", a).and_then(|r| r.strip_prefix('→')) == Some(b),
+            Metric::Step(a) => rest("step ", a) == Some(""),
+            Metric::EndToEnd(end) => rest("end to end: drive sample → ", end) == Some(""),
+            Metric::ToMapper => name == TO_MAPPER,
+        }
+    }
+    fn name(&self) -> String {
+        match self {
+            Metric::Hop(a, b) => format!("hop {a}→{b}"),
+            Metric::Step(a) => format!("step {a}"),
+            Metric::EndToEnd(end) => format!("end to end: drive sample → {end}"),
+            Metric::ToMapper => TO_MAPPER.to_string(),
+        }
+    }
+}
+
+const TO_MAPPER: &str = "drive sample → mapper received (3 hops)";
 
 /// What one run of one mode collected: values per metric, µs.
-#[derive(Debug, Default)]
+#[derive(Default)]
 struct Collected {
-    values: BTreeMap<String, Vec<f64>>,
+    /// A few dozen series at most: a linear search beats hashing a formatted name.
+    values: Vec<(String, Vec<f64>)>,
     /// The distinct seqs seen at each end.
     seqs: BTreeMap<&'static str, std::collections::BTreeSet<u64>>,
 }
 
 impl Collected {
+    fn push(&mut self, m: Metric, v: f64) {
+        match self.values.iter_mut().find(|(k, _)| m.is(k)) {
+            Some((_, series)) => series.push(v),
+            None => self.values.push((m.name(), vec![v])),
+        }
+    }
+
+    /// The series of a metric by name.
+    #[cfg(test)]
+    fn series(&self, name: &str) -> Option<&[f64]> {
+        self.values.iter().find(|(k, _)| k == name).map(|(_, v)| v.as_slice())
+    }
+
     /// A trace ending in the safety decision ("decision") or the joint command ("command").
     fn add(&mut self, end: &'static str, seq: u64, trace: &Trace) {
         let Some(first) = trace.first() else { return };
         let us = |a: u64, b: u64| b.saturating_sub(a) as f64 / 1e3;
         for w in trace.windows(2) {
-            self.values.entry(format!("hop {}→{}", w[0].0, w[1].0)).or_default().push(us(w[0].2, w[1].1));
+            self.push(Metric::Hop(w[0].0, w[1].0), us(w[0].2, w[1].1));
         }
         for s in &trace[1..] {
-            self.values.entry(format!("step {}", s.0)).or_default().push(us(s.1, s.2));
+            self.push(Metric::Step(s.0), us(s.1, s.2));
         }
         let last = &trace[trace.len() - 1];
-        self.values.entry(format!("end to end: drive sample → {end}")).or_default().push(us(first.2, last.2));
+        self.push(Metric::EndToEnd(end), us(first.2, last.2));
         if end == "decision" {
             if let Some(m) = trace.iter().find(|s| s.0 == stage::WRENCH_MAPPER) {
-                self.values.entry("drive sample → mapper received (3 hops)".into()).or_default().push(us(first.2, m.1));
+                self.push(Metric::ToMapper, us(first.2, m.1));
             }
         }
         self.seqs.entry(end).or_default().insert(seq);
     }
 }
 
-fn graph_trace(h: &Header) -> Trace {
-    h.trace.iter().map(|s| (s.stage.clone(), s.received_ns, s.sent_ns)).collect()
+fn graph_trace(h: &Header) -> Trace<'_> {
+    h.trace.iter().map(|s| (s.stage.as_str(), s.received_ns, s.sent_ns)).collect()
 }
 
 /// Collects the traces of the samples on `key` as the chain's `end`.
@@ -292,9 +336,9 @@ async fn end_subscriber<M: Message + Default + 'static>(
 /// The relay chain's stages, slot by slot, named as the graph's so the tables line up.
 const CHAIN: [&str; 5] = [stage::DRIVE_BRIDGE, stage::DYNAMICS, stage::ESTIMATOR, stage::WRENCH_MAPPER, stage::SAFETY_MONITOR];
 
-fn relay_trace(stamps: &[(u64, u64); SLOTS], end_slot: usize, end_name: &str) -> Trace {
-    let mut t: Trace = (0..4).map(|k| (CHAIN[k].to_string(), stamps[k].0, stamps[k].1)).collect();
-    t.push((end_name.to_string(), stamps[end_slot].0, stamps[end_slot].1));
+fn relay_trace<'a>(stamps: &[(u64, u64); SLOTS], end_slot: usize, end_name: &'a str) -> Trace<'a> {
+    let mut t: Trace = (0..4).map(|k| (CHAIN[k], stamps[k].0, stamps[k].1)).collect();
+    t.push((end_name, stamps[end_slot].0, stamps[end_slot].1));
     t
 }
 
@@ -527,10 +571,6 @@ impl Gather {
     }
 }
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 /// Waits one poll of a run (processes, the warm-up's end); false once interrupted.
 async fn tick(shutdown: &CancellationToken) -> bool {
     tokio::select! {
@@ -645,13 +685,13 @@ async fn run_bare(
     // (name, from, to, size, slot, qos): the graph's chain, the mapper's output taken by
     // both the monitor and the controller.
     let mut links = vec![
-        (stage::DYNAMICS, "joint_state", "model", size("model"), 1, "data"),
-        (stage::ESTIMATOR, "model", "ext_torque", size("ext_torque"), 2, "data"),
-        (stage::WRENCH_MAPPER, "ext_torque", "wrench", size("wrench"), 3, "data"),
-        (stage::SAFETY_MONITOR, "wrench", "decision", size("safety_state"), 4, "heartbeat"),
+        (stage::DYNAMICS, "joint_state", "model", size("model"), 1, Qos::Data),
+        (stage::ESTIMATOR, "model", "ext_torque", size("ext_torque"), 2, Qos::Data),
+        (stage::WRENCH_MAPPER, "ext_torque", "wrench", size("wrench"), 3, Qos::Data),
+        (stage::SAFETY_MONITOR, "wrench", "decision", size("safety_state"), 4, Qos::Heartbeat),
     ];
     if with_controller {
-        links.push((stage::FORCE_CONTROLLER, "wrench", "command", size("wrench"), 5, "data"));
+        links.push((stage::FORCE_CONTROLLER, "wrench", "command", size("wrench"), 5, Qos::Data));
     }
     let exe = std::env::current_exe().map_err(|e| anyhow::anyhow!("this executable: {e}"))?;
     let spawn = |name: &str, k: usize, extra: Vec<String>| -> anyhow::Result<(String, std::process::Child)> {
@@ -702,7 +742,7 @@ async fn run_bare(
                 "--slot".into(),
                 slot.to_string(),
                 "--qos".into(),
-                qos.to_string(),
+                clap::ValueEnum::to_possible_value(qos).map(|v| v.get_name().to_string()).unwrap_or_default(),
                 "--token".into(),
                 token,
             ],
@@ -863,21 +903,22 @@ mod tests {
     #[test]
     fn a_trace_gives_hops_steps_and_end_to_end() {
         let t: Trace = vec![
-            ("drive-bridge".into(), 1_000, 1_000),
-            ("dynamics".into(), 1_100, 1_130),
-            ("estimator".into(), 1_200, 1_210),
-            ("wrench-mapper".into(), 1_300, 1_305),
-            ("safety-monitor".into(), 1_400, 1_402),
+            ("drive-bridge", 1_000, 1_000),
+            ("dynamics", 1_100, 1_130),
+            ("estimator", 1_200, 1_210),
+            ("wrench-mapper", 1_300, 1_305),
+            ("safety-monitor", 1_400, 1_402),
         ];
         let mut c = Collected::default();
         c.add("decision", 5, &t);
         c.add("decision", 7, &t);
-        let v = |k: &str| c.values[k][0];
+        let v = |k: &str| c.series(k).unwrap_or_else(|| panic!("no series {k}"))[0];
         assert_eq!(v("hop drive-bridge→dynamics"), 0.1);
         assert_eq!(v("step dynamics"), 0.03);
         assert_eq!(v("hop wrench-mapper→safety-monitor"), 0.095);
         assert_eq!(v(E2E), 0.402);
-        assert_eq!(v("drive sample → mapper received (3 hops)"), 0.3);
+        assert_eq!(v(TO_MAPPER), 0.3);
+        assert_eq!(c.values.len(), 10, "4 hops, 4 steps, end to end, to the mapper");
         let r = run_report(Mode::Process, 0, c, BTreeMap::new());
         assert_eq!(r.ends["decision"], (2, 1), "two samples, seq 6 missing");
     }

@@ -270,6 +270,11 @@ enum Command {
         /// `joint_state`, `safety/**` [default: `**`, everything].
         #[arg(long = "key", value_name = "KEYEXPR")]
         keys: Vec<String>,
+        /// Go on in a new file once the current one holds this many MB: the parts are
+        /// `{stem}_0000.mcap`, `{stem}_0001.mcap`, … beside -o, each a whole MCAP file
+        /// [default: 0, one file].
+        #[arg(long, value_name = "MB", default_value_t = 0.0)]
+        split_mb: f64,
     },
     /// Make another running estimator instance active, at a sample boundary. The wrench
     /// mapper refuses one that is not running, not warmed up or unhealthy (exit code 2).
@@ -629,7 +634,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             };
             wrenchflow_observe::dashboard::dashboard(session, opts, shutdown).await?;
         }
-        Command::Record { zenoh, robot, output, flush_ms, duration, keys } => {
+        Command::Record { zenoh, robot, output, flush_ms, duration, keys, split_mb } => {
+            if !(split_mb.is_finite() && split_mb >= 0.0) {
+                anyhow::bail!("--split-mb must be a non-negative number of MB (0: one file), got {split_mb}");
+            }
             let session = open_session(&zenoh.or_local_hub()).await?;
             let shutdown = CancellationToken::new();
             cancel_on_signal(shutdown.clone());
@@ -639,6 +647,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 flush_interval: Duration::from_millis(flush_ms),
                 duration: duration.map(Duration::from_secs_f64),
                 keys,
+                split_bytes: (split_mb * 1e6) as u64,
             };
             let report = wrenchflow::record::record(session, config, shutdown).await?;
             eprintln!("recorded {} messages ({} on unknown keys skipped)", report.messages, report.skipped_unknown_key);

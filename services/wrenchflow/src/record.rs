@@ -20,12 +20,30 @@ pub struct RecordConfig {
     pub duration: Option<Duration>,
     /// Key expressions under `wf/{robot}/` to record (empty: `**`, everything).
     pub keys: Vec<String>,
+    /// Start a new file once the current one holds this many bytes (0: one file). The
+    /// MCAP writer keeps an index entry per chunk until the file is finished, so one
+    /// endless file is memory that grows with the recording (~1.7 kB per MB written).
+    pub split_bytes: u64,
 }
 
 #[derive(Debug, Default, Clone)]
 pub struct RecordReport {
     pub messages: u64,
     pub skipped_unknown_key: u64,
+    /// The files written, in order.
+    pub files: Vec<PathBuf>,
+}
+
+/// The file of part `k` of a recording split by size: `{stem}_{k:04}.mcap` beside `base`.
+pub fn part_file(base: &std::path::Path, k: usize) -> PathBuf {
+    let stem = base.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "recording".into());
+    base.with_file_name(format!("{stem}_{k:04}.mcap"))
+}
+
+/// The parts of a recording split by size, in order (the ones that exist, from part 0 on
+/// without a hole); empty when it was not split.
+pub fn parts(base: &std::path::Path) -> Vec<PathBuf> {
+    (0..).map(|k| part_file(base, k)).take_while(|p| p.exists()).collect()
 }
 
 /// The file to write: `output` itself, or for a directory (an existing one, or a path
@@ -47,9 +65,13 @@ pub async fn record(session: Session, mut config: RecordConfig, shutdown: Cancel
         None => "wf/*/".to_string(),
     };
     let suffixes: Vec<&str> = if config.keys.is_empty() { vec!["**"] } else { config.keys.iter().map(|k| k.as_str()).collect() };
-    let mut recorder =
-        Recorder::create(&config.output, RecorderOptions { flush_interval: config.flush_interval, ..RecorderOptions::default() })
-            .map_err(|e| anyhow::anyhow!("{}: {e}", config.output.display()))?;
+    let options = RecorderOptions { flush_interval: config.flush_interval, ..RecorderOptions::default() };
+    let split = config.split_bytes > 0;
+    let mut file = if split { part_file(&config.output, 0) } else { config.output.clone() };
+    let open = |file: &std::path::Path| Recorder::create(file, options.clone()).map_err(|e| anyhow::anyhow!("{e}"));
+    let mut recorder = open(&file)?;
+    let mut report = RecordReport { files: vec![file.clone()], ..Default::default() };
+    let mut chunks = 0;
     // One subscription per key expression, merged into one stream in arrival order. A full
     // FIFO blocks Zenoh's receive thread (back-pressure): nothing is dropped.
     let keys: Vec<String> = suffixes.iter().map(|s| format!("{prefix}{s}")).collect();
@@ -66,9 +88,8 @@ pub async fn record(session: Session, mut config: RecordConfig, shutdown: Cancel
         ),
         None => None,
     };
-    tracing::info!(key = %key, output = %config.output.display(), "recording");
+    tracing::info!(key = %key, output = %file.display(), "recording");
     let deadline = config.duration.map(|d| tokio::time::Instant::now() + d);
-    let mut report = RecordReport::default();
     // Wakes the loop when no sample arrives, so a quiet stream's open chunk is still
     // flushed on time.
     let mut tick = tokio::time::interval(config.flush_interval.max(Duration::from_millis(10)));
@@ -90,12 +111,24 @@ pub async fn record(session: Session, mut config: RecordConfig, shutdown: Cancel
             .timestamp()
             .map(|t| t.get_time().to_system_time().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(log_time))
             .unwrap_or(log_time);
-        recorder
-            .write(key, schema, log_time, publish_time, &sample.payload().to_bytes())
-            .map_err(|e| anyhow::anyhow!("{}: {e}", config.output.display()))?;
+        recorder.write(key, schema, log_time, publish_time, &sample.payload().to_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
         report.messages += 1;
+        // The size is looked at once per chunk closed, when the file grew.
+        if split && recorder.stats().chunks != chunks {
+            chunks = recorder.stats().chunks;
+            let size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
+            if size >= config.split_bytes {
+                // Every part is a whole MCAP file with its own schemas and channels.
+                let next = part_file(&config.output, report.files.len());
+                let done = std::mem::replace(&mut recorder, open(&next)?);
+                done.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+                tracing::info!(finished = %file.display(), bytes = size, next = %next.display(), "recording goes on in the next part");
+                (file, chunks) = (next.clone(), 0);
+                report.files.push(next);
+            }
+        }
     }
-    recorder.finish().map_err(|e| anyhow::anyhow!("{}: {e}", config.output.display()))?;
-    tracing::info!(messages = report.messages, "recording finished");
+    recorder.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+    tracing::info!(messages = report.messages, files = report.files.len(), "recording finished");
     Ok(report)
 }

@@ -24,6 +24,7 @@ use wrenchflow_offline::sim::Scenario;
 
 use crate::graph::{Graph, Health, Running, StageSpec};
 use crate::up::UpArgs;
+use wrenchflow_core::sync::lock;
 
 /// How the recorder process joins the graph.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,6 +75,23 @@ pub struct SoakArgs {
     /// Delete the recording after reading it back (~0.8 kB per sample: 2 GB for 10 min at 4 kHz).
     #[arg(long)]
     pub delete_recording: bool,
+    /// The safety monitor's `--max-age-ms` (0: off, to measure losses and memory alone on
+    /// a machine whose graph cannot hold that latency at --rate).
+    #[arg(long, value_name = "MS", default_value_t = 50.0)]
+    pub max_age_ms: f64,
+    /// The recorder's `--split-mb`: parts of this size bound its index memory (0: one file).
+    #[arg(long, value_name = "MB", default_value_t = 256.0)]
+    pub split_mb: f64,
+}
+
+/// The files of the soak's recording: its parts when it was split.
+fn recording_files(base: &Path) -> Vec<PathBuf> {
+    let parts = crate::record::parts(base);
+    if parts.is_empty() {
+        vec![base.to_path_buf()]
+    } else {
+        parts
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -406,16 +424,39 @@ pub fn protective_stop(s: &SafetyState) -> Option<(u64, String, String)> {
     Some((s.stop_id, cause, ev.detail))
 }
 
-/// Reads the recording back: every topic counted, the joint-state and active-wrench seqs,
-/// the bridge's count, the protective stops.
-pub fn read_back(path: &Path, robot: &str) -> anyhow::Result<Readback> {
+/// Reads the recording back (its files in order): every topic counted, the joint-state
+/// and active-wrench seqs, the bridge's count, the protective stops.
+pub fn read_back(files: &[PathBuf], robot: &str) -> anyhow::Result<Readback> {
     let keys = Keys::new(robot);
     let (js_key, w_key) = (keys.joint_state(), keys.wrench());
     let safety_keys = [keys.safety_state(), keys.safety_events()];
     let end_key = format!("wf/{robot}/source/end");
     let bridge_status = format!("wf/{robot}/status/{}/", wrenchflow_drive_bridge::DriveBridge::NAME);
-    let mut rb = Readback { bytes: std::fs::metadata(path).map(|m| m.len()).unwrap_or(0), ..Default::default() };
-    rb.stream = for_each_message(path, 64 << 20, |m| {
+    let mut rb = Readback::default();
+    rb.stream.complete = true;
+    for path in files {
+        rb.bytes += std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+        let part = read_part(path, &mut rb, &js_key, &w_key, &safety_keys, &end_key, &bridge_status)?;
+        rb.stream.messages += part.messages;
+        rb.stream.chunks += part.chunks;
+        rb.stream.complete &= part.complete;
+        if rb.stream.stopped_because.is_none() {
+            rb.stream.stopped_because = part.stopped_because.map(|w| format!("{}: {w}", path.display()));
+        }
+    }
+    Ok(rb)
+}
+
+fn read_part(
+    path: &Path,
+    rb: &mut Readback,
+    js_key: &str,
+    w_key: &str,
+    safety_keys: &[String; 2],
+    end_key: &str,
+    bridge_status: &str,
+) -> anyhow::Result<StreamReport> {
+    for_each_message(path, 64 << 20, |m| {
         match rb.per_topic.get_mut(&m.topic) {
             Some(n) => *n += 1,
             None => {
@@ -451,13 +492,12 @@ pub fn read_back(path: &Path, robot: &str) -> anyhow::Result<Readback> {
             if let Ok(e) = SourceEndSeq::decode(&*m.payload) {
                 rb.source_last_seq = Some(e.last_seq);
             }
-        } else if m.topic.starts_with(&bridge_status) {
+        } else if m.topic.starts_with(bridge_status) {
             if let Ok(st) = Status::decode(&*m.payload) {
                 rb.bridge_status_out = Some(rb.bridge_status_out.unwrap_or(0).max(st.samples_out));
             }
         }
-    })?;
-    Ok(rb)
+    })
 }
 
 /// A stage's counters at the end.
@@ -525,6 +565,8 @@ pub struct SoakReport {
     pub first_holding_seq: Option<u64>,
     pub stops: Stops,
     pub recording_bytes: u64,
+    /// Files the recording was split into.
+    pub recording_files: usize,
     pub recording_messages: u64,
     pub recording_complete: bool,
     /// What went wrong outside the bars (a crash, an interrupt, a recorder that failed).
@@ -685,8 +727,10 @@ impl fmt::Display for SoakReport {
         }
         writeln!(
             f,
-            "recording: {} ({:.2} GB, {} messages, {}complete)",
+            "recording: {} ({} file{}, {:.2} GB, {} messages, {}complete)",
             self.recording.display(),
+            self.recording_files,
+            if self.recording_files == 1 { "" } else { "s" },
             self.recording_bytes as f64 / 1e9,
             self.recording_messages,
             if self.recording_complete { "" } else { "NOT " }
@@ -728,11 +772,6 @@ struct Heard {
     stops: Stops,
 }
 
-fn lock(h: &std::sync::Mutex<Heard>) -> std::sync::MutexGuard<'_, Heard> {
-    // A poisoned lock only means a callback panicked; what it heard is still valid.
-    h.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 /// `top`'s summary lines and its ten busiest processes.
 fn top_head(text: &str) -> Vec<String> {
     let lines: Vec<&str> = text.lines().collect();
@@ -767,6 +806,7 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
     };
     let mut graph: Graph = up.graph()?;
     graph.drive_bridge.duration = Some(duration_s);
+    graph.safety_monitor.max_age_ms = args.max_age_ms;
     let wire = graph.wire_name()?;
     let keys = Keys::new(&wire);
     let n_stages = graph.stages(&[])?.len();
@@ -823,6 +863,7 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
     let mut rec_argv = vec!["record".to_string()];
     rec_argv.extend(rec_zenoh.to_cli()?);
     rec_argv.extend(["--name".into(), wire.clone(), "--flush-ms".into(), "200".into(), "-o".into(), recording.display().to_string()]);
+    rec_argv.extend(["--split-mb".into(), args.split_mb.to_string()]);
     let exe = std::env::current_exe().map_err(|e| anyhow::anyhow!("this executable: {e}"))?;
     let mut recorder = RecorderProc(
         std::process::Command::new(&exe)
@@ -946,7 +987,7 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
         let all = expected.iter().all(|n| st.contains_key(n));
         let counts: Vec<(u64, u64)> =
             expected.iter().map(|n| st.get(n).map(|s| (s.samples_in, s.samples_out)).unwrap_or_default()).collect();
-        let size = std::fs::metadata(&recording).map(|m| m.len()).unwrap_or(0);
+        let size: u64 = recording_files(&recording).iter().map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0)).sum();
         let quiet = size.saturating_sub(last_size) < 64 * 1024;
         still = if all && quiet && last.as_ref() == Some(&counts) { still + 1 } else { 0 };
         (last, last_size) = (Some(counts), size);
@@ -994,7 +1035,8 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
         .collect();
 
     outln!("reading {} back …", recording.display());
-    let rb = read_back(&recording, &wire)?;
+    let files = recording_files(&recording);
+    let rb = read_back(&files, &wire)?;
     let heard = std::mem::take(&mut *lock(&heard));
     let max_seq = rb.joint_state_seqs.iter().copied().max().unwrap_or(0);
     report.published = match heard.source_last_seq.or(rb.source_last_seq) {
@@ -1057,13 +1099,16 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
         report.stops.entry(id).or_insert(v);
     }
     report.recording_bytes = rb.bytes;
+    report.recording_files = files.len();
     report.recording_messages = rb.stream.messages;
     report.recording_complete = rb.stream.complete;
     if !rb.stream.complete {
         report.faults.push(format!("the recording is not complete: {}", rb.stream.stopped_because.unwrap_or_default()));
     }
     if args.delete_recording {
-        let _ = std::fs::remove_file(&recording);
+        for f in &files {
+            let _ = std::fs::remove_file(f);
+        }
     }
     Ok(report)
 }

@@ -15,6 +15,7 @@ use std::time::Duration;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::{TcpListener, TcpStream};
 use wrenchflow_bus::CancellationToken;
+use wrenchflow_core::sync::lock;
 use wrenchflow_offline::drive::csv_table::{family_indices, family_names, CsvTable};
 use wrenchflow_rtde::session::{ClientEvent, ControllerSession, ControllerVersion};
 use wrenchflow_rtde::{Value, VarType};
@@ -227,10 +228,6 @@ pub async fn serve(args: &UrReplayArgs, shutdown: CancellationToken) -> anyhow::
         }
     }
     Ok(())
-}
-
-fn lock(s: &Mutex<ControllerState>) -> std::sync::MutexGuard<'_, ControllerState> {
-    s.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// One RTDE connection: the handshake through `ControllerSession`, then the rows.

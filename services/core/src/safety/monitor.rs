@@ -44,6 +44,10 @@ pub struct MonitorConfig {
     /// of tens of ms are ordinary, and a 5 ms deadline would stop on them. It stays
     /// well inside the drive bridge's own 100 ms watchdog on the monitor.
     pub deadline_s: f64,
+    /// Oldest a wrench sample may be when it arrives, by its source stamp (the drive
+    /// bridge's wall clock) against this host's, s; as far ahead is a clock disagreement.
+    /// 0 disables it (a replay run as fast as the graph takes it queues by design).
+    pub max_age_s: f64,
     /// Largest tolerated run of missing sequence numbers.
     pub seq_tolerance: u64,
     /// From start-up, how long to wait for the first wrench and for every required stage
@@ -60,6 +64,7 @@ impl Default for MonitorConfig {
             region: DEFAULT_REGION.to_string(),
             joint_torque: JointTorqueRule::disabled(),
             deadline_s: 0.050,
+            max_age_s: 0.050,
             seq_tolerance: 5,
             startup_grace_s: 10.0,
             required_stages: default_required_stages(),
@@ -88,6 +93,9 @@ impl MonitorConfig {
         self.joint_torque.validate()?;
         if !(self.deadline_s.is_finite() && self.deadline_s > 0.0) {
             return Err(format!("deadline must be a positive number of s, got {}", self.deadline_s));
+        }
+        if !(self.max_age_s.is_finite() && self.max_age_s >= 0.0) {
+            return Err(format!("max age must be a non-negative number of s (0: off), got {}", self.max_age_s));
         }
         if !(self.startup_grace_s.is_finite() && self.startup_grace_s >= 0.0) {
             return Err(format!("start-up grace must be a non-negative number of s, got {}", self.startup_grace_s));
@@ -124,6 +132,8 @@ pub struct MonitorCounts {
     pub non_finite: u64,
     pub gaps: u64,
     pub stale_dropped: u64,
+    /// Wrench samples older (or further ahead) than the max age.
+    pub too_old: u64,
     pub stops: u64,
     pub refused_resets: u64,
     pub resets: u64,
@@ -387,6 +397,35 @@ impl SafetyMonitor {
             return event.or(self.trip(now, StopCause::NonFinite, seq, &[v], |d| {
                 let _ = write!(d, "wrench seq {seq}: {field}[{i}] is not finite ({v})");
             }));
+        }
+
+        // The silence deadline catches a stream that stops; only the stamp catches one that
+        // keeps arriving late (a stage queueing behind its input), whose forces are as stale.
+        // An unstamped sample (0) is not judged: no stage of the graph sends one.
+        if self.config.max_age_s > 0.0 && header.stamp_ns > 0 {
+            let age_s = (now.wall_ns as i128 - header.stamp_ns as i128) as f64 * 1e-9;
+            let max = self.config.max_age_s;
+            if age_s.abs() > max {
+                self.counts.too_old += 1;
+                self.wrench_fault = Some(Fault { cause: StopCause::StaleInput, seq });
+                return event.or(self.trip(now, StopCause::StaleInput, seq, &[age_s * 1e3, max * 1e3], |d| {
+                    if age_s > 0.0 {
+                        let _ = write!(
+                            d,
+                            "wrench seq {seq} arrived {:.1} ms after its source stamp (max age {:.1} ms): the graph is behind its source",
+                            age_s * 1e3,
+                            max * 1e3
+                        );
+                    } else {
+                        let _ = write!(
+                            d,
+                            "wrench seq {seq} is stamped {:.1} ms ahead of this host's clock (max age {:.1} ms): the source's clock and this one disagree (synchronise them: NTP/PTP)",
+                            -age_s * 1e3,
+                            max * 1e3
+                        );
+                    }
+                }));
+            }
         }
 
         // A well-formed, finite sample: the input is fresh and healthy again.
