@@ -57,20 +57,25 @@ fn start_bridge(port: u16, hub: u16, seconds: u32) -> Proc {
     Proc::spawn("drive-bridge", &a)
 }
 
-#[test]
-fn no_sample_lost_at_1khz_over_60s() {
-    let dir = std::env::temp_dir().join(format!("wf-rec-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let out = dir.join("run.mcap");
+/// A bridge's whole `seconds` at 1 kHz recorded to `out`, the recorder stopped cleanly.
+fn record_whole_run(out: &std::path::Path, seconds: u32, extra: &[&str]) {
     let p = ports(2);
-    let mut rec = start_recorder(p[0], p[1], &out);
-    let mut bridge = start_bridge(p[1], p[0], 60);
-    let exit = bridge.wait_timeout(Duration::from_secs(150)).expect("bridge finished");
+    let mut rec = start_recorder_with(p[0], p[1], out, extra);
+    let mut bridge = start_bridge(p[1], p[0], seconds);
+    let exit = bridge.wait_timeout(Duration::from_secs(30 + 2 * seconds as u64)).expect("bridge finished");
     assert!(exit.success());
     std::thread::sleep(Duration::from_millis(500));
     rec.signal("INT");
     let exit = rec.wait_timeout(Duration::from_secs(20)).expect("recorder finished");
     assert!(exit.success(), "recorder exit {exit:?}");
+}
+
+#[test]
+fn no_sample_lost_at_1khz_over_60s() {
+    let dir = std::env::temp_dir().join(format!("wf-rec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("run.mcap");
+    record_whole_run(&out, 60, &[]);
 
     let (seqs, truths, truncated, _) = joint_state_seqs(&out);
     assert!(!truncated, "a cleanly stopped recording has its footer");
@@ -85,15 +90,7 @@ fn a_recording_split_by_size_is_whole_files_that_lose_nothing_between_them() {
     let dir = std::env::temp_dir().join(format!("wf-rec-split-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("split.mcap");
-    let p = ports(2);
-    let mut rec = start_recorder_with(p[0], p[1], &out, &["--split-mb", "2"]);
-    let mut bridge = start_bridge(p[1], p[0], 20);
-    let exit = bridge.wait_timeout(Duration::from_secs(90)).expect("bridge finished");
-    assert!(exit.success());
-    std::thread::sleep(Duration::from_millis(500));
-    rec.signal("INT");
-    let exit = rec.wait_timeout(Duration::from_secs(20)).expect("recorder finished");
-    assert!(exit.success(), "recorder exit {exit:?}");
+    record_whole_run(&out, 20, &["--split-mb", "2"]);
 
     assert!(!out.exists(), "a split recording is its parts only");
     let parts = wrenchflow::record::parts(&out);

@@ -22,7 +22,7 @@ pub struct RecordConfig {
     pub keys: Vec<String>,
     /// Start a new file once the current one holds this many bytes (0: one file). The
     /// MCAP writer keeps an index entry per chunk until the file is finished, so one
-    /// endless file is memory that grows with the recording (~1.7 kB per MB written).
+    /// endless file is memory that grows with the recording.
     pub split_bytes: u64,
 }
 

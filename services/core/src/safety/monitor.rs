@@ -412,7 +412,7 @@ impl SafetyMonitor {
                     if age_s > 0.0 {
                         let _ = write!(
                             d,
-                            "wrench seq {seq} arrived {:.1} ms after its source stamp (max age {:.1} ms): the graph is behind its source",
+                            "wrench seq {seq} arrived {:.1} ms after its source stamp (max age {:.1} ms): the graph is behind its source (or this host's clock ahead of the source's)",
                             age_s * 1e3,
                             max * 1e3
                         );
