@@ -168,7 +168,7 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
                 // Blocks Zenoh's receive thread when full: back-pressure, as Zenoh's own FIFO does.
                 let _ = tx.send(r);
                 // `len` takes the channel's lock again: looked at every 64th sample only.
-                if received.fetch_add(1, std::sync::atomic::Ordering::Relaxed) % 64 != 0 {
+                if !received.fetch_add(1, std::sync::atomic::Ordering::Relaxed).is_multiple_of(64) {
                     return;
                 }
                 let depth = tx.len();
