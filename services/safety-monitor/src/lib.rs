@@ -81,9 +81,10 @@ pub struct SafetyArgs {
     pub deadline_ms: f64,
     /// Stop when a wrench sample arrives more than this long after the drive bridge
     /// stamped it (or stamped this far ahead of this host's clock: the hosts' clocks must
-    /// agree, by NTP or PTP), ms; 0 disables it.
-    #[arg(long, value_name = "MS", default_value_t = 50.0)]
-    pub max_age_ms: f64,
+    /// agree, by NTP or PTP), ms; 0 disables it [default: --deadline-ms, so the oldest
+    /// force judged is as old as the longest silence tolerated; 0 under a `--fast` bridge].
+    #[arg(long, value_name = "MS")]
+    pub max_age_ms: Option<f64>,
     /// Largest tolerated number of missing sequence numbers.
     #[arg(long, value_name = "N", default_value_t = 5)]
     pub seq_tolerance: u64,
@@ -111,7 +112,7 @@ impl Default for SafetyArgs {
             joint_torque_limit: Vec::new(),
             joint_torque_fraction: 0.25,
             deadline_ms: 50.0,
-            max_age_ms: 50.0,
+            max_age_ms: None,
             seq_tolerance: 5,
             startup_grace_ms: 10000.0,
             require_stage: Vec::new(),
@@ -174,7 +175,7 @@ impl SafetyArgs {
             }
         };
         monitor.deadline_s = ms("deadline-ms", self.deadline_ms, true)?;
-        monitor.max_age_s = ms("max-age-ms", self.max_age_ms, false)?;
+        monitor.max_age_s = ms("max-age-ms", self.max_age_ms.unwrap_or(self.deadline_ms), false)?;
         monitor.seq_tolerance = self.seq_tolerance;
         monitor.startup_grace_s = ms("startup-grace-ms", self.startup_grace_ms, false)?;
         monitor.required_stages = if self.require_stage.is_empty() {

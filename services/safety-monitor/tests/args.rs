@@ -26,6 +26,13 @@ fn defaults_are_the_papers() {
     assert!((c.monitor.collision.persistence_s - 0.010).abs() < 1e-12);
     assert_eq!(c.monitor.region, "neck_front");
     assert!((c.monitor.deadline_s - 0.050).abs() < 1e-12);
+    assert!((c.monitor.max_age_s - 0.050).abs() < 1e-12, "the max age follows the deadline");
+    let raised = parse(&["--name", "r1", "--deadline-ms", "100"]).unwrap().safety;
+    assert!((raised.build(None, "r1").unwrap().monitor.max_age_s - 0.100).abs() < 1e-12);
+    let own = parse(&["--name", "r1", "--deadline-ms", "100", "--max-age-ms", "0"]).unwrap().safety;
+    assert_eq!(own.build(None, "r1").unwrap().monitor.max_age_s, 0.0);
+    let bad = parse(&["--name", "r1", "--max-age-ms=-1"]).unwrap().safety;
+    assert!(bad.build(None, "r1").unwrap_err().to_string().contains("--max-age-ms"));
     assert_eq!(c.monitor.seq_tolerance, 5);
     assert_eq!(c.monitor.required_stages, vec!["drive-bridge", "dynamics", "wrench-mapper", "estimator"]);
     assert!(c.monitor.joint_torque.limits.is_empty(), "no robot model: no default joint limits");

@@ -132,7 +132,8 @@ pub fn bench(graph: &Graph, input: &Path, passes: usize) -> anyhow::Result<Vec<B
     for pass in 0..passes.max(1) {
         let mut mon = SafetyMonitor::new(safety.monitor.clone(), Now::new(0.0, 0)).map_err(|e| anyhow::anyhow!("safety monitor: {e}"))?;
         for (k, w) in wrenches.iter().enumerate() {
-            let now = Now::new(k as f64 * 1e-3, 0);
+            // Wall time at the sample's own stamp: every sample fresh, so every rule runs.
+            let now = Now::new(k as f64 * 1e-3, w.header.as_ref().map_or(0, |h| h.stamp_ns));
             let dt = time(&mut || {
                 mon.on_wrench(w, now);
             });

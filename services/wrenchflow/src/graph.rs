@@ -143,12 +143,6 @@ impl StageSpec {
 impl Graph {
     /// A graph with the given source and every other stage at its defaults.
     pub fn new(robot: RobotArgs, drive_bridge: BridgeArgs) -> Self {
-        let mut safety_monitor = SafetyArgs::default();
-        if drive_bridge.fast {
-            // As fast as the graph takes it, the queues fill by design: the samples' age
-            // measures that, not a stage falling behind.
-            safety_monitor.max_age_ms = 0.0;
-        }
         Graph {
             robot,
             base_port: default_port(),
@@ -156,7 +150,7 @@ impl Graph {
             dynamics: DynamicsStageArgs::default(),
             estimators: default_estimators(),
             wrench_mapper: MapperArgs::default(),
-            safety_monitor,
+            safety_monitor: SafetyArgs::default(),
             force_controller: None,
             secure: None,
             deploy: None,
@@ -297,7 +291,13 @@ impl Graph {
         let mut v = vec![StageSpec::Dynamics(self.dynamics.clone())];
         v.extend(self.estimators.iter().cloned().map(StageSpec::Estimator));
         v.push(StageSpec::WrenchMapper(self.wrench_mapper.clone()));
-        v.push(StageSpec::SafetyMonitor(self.safety_monitor.clone()));
+        let mut monitor = self.safety_monitor.clone();
+        if self.drive_bridge.fast && monitor.max_age_ms.is_none() {
+            // As fast as the graph takes it, the queues fill by design: the samples' age
+            // measures that, not a stage falling behind.
+            monitor.max_age_ms = Some(0.0);
+        }
+        v.push(StageSpec::SafetyMonitor(monitor));
         if let Some(fc) = &self.force_controller {
             v.push(StageSpec::ForceController(fc.clone()));
         }
@@ -634,6 +634,20 @@ mod tests {
         assert_eq!(parse::<ZenohArgs>(&z.to_cli().unwrap()), z);
         // And the file form.
         assert_eq!(Graph::parse(&g.to_toml().unwrap()).unwrap(), g);
+    }
+
+    #[test]
+    fn a_fast_source_turns_the_monitors_age_rule_off_unless_it_is_set() {
+        let monitor = |g: &Graph| {
+            let stages = g.stages(&[]).unwrap();
+            stages.into_iter().find_map(|s| if let StageSpec::SafetyMonitor(m) = s { Some(m) } else { None }).unwrap()
+        };
+        let mut g = Graph::parse("[robot]\nrobot = \"ur5\"\n[drive_bridge]\nsim = \"demo\"\n").unwrap();
+        assert_eq!(monitor(&g).max_age_ms, None, "paced: the monitor's default (its deadline)");
+        g.drive_bridge.fast = true;
+        assert_eq!(monitor(&g).max_age_ms, Some(0.0));
+        g.safety_monitor.max_age_ms = Some(500.0);
+        assert_eq!(monitor(&g).max_age_ms, Some(500.0), "set in the graph: kept");
     }
 
     #[test]

@@ -76,9 +76,9 @@ pub struct SoakArgs {
     #[arg(long)]
     pub delete_recording: bool,
     /// The safety monitor's `--max-age-ms` (0: off, to measure losses and memory alone on
-    /// a machine whose graph cannot hold that latency at --rate).
-    #[arg(long, value_name = "MS", default_value_t = 50.0)]
-    pub max_age_ms: f64,
+    /// a machine whose graph cannot hold that latency at --rate) [default: the monitor's].
+    #[arg(long, value_name = "MS")]
+    pub max_age_ms: Option<f64>,
     /// The recorder's `--split-mb`: parts of this size bound its index memory (0: one file).
     #[arg(long, value_name = "MB", default_value_t = 256.0)]
     pub split_mb: f64,
@@ -806,7 +806,9 @@ pub async fn soak(args: &SoakArgs, shutdown: CancellationToken) -> anyhow::Resul
     };
     let mut graph: Graph = up.graph()?;
     graph.drive_bridge.duration = Some(duration_s);
-    graph.safety_monitor.max_age_ms = args.max_age_ms;
+    if args.max_age_ms.is_some() {
+        graph.safety_monitor.max_age_ms = args.max_age_ms;
+    }
     let wire = graph.wire_name()?;
     let keys = Keys::new(&wire);
     let n_stages = graph.stages(&[])?.len();
