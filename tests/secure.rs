@@ -387,6 +387,12 @@ async fn a_slow_remote_reader_stops_nothing_plain_or_secure() {
     let dir = tmp("slow-certs");
     let mut sec = sim_graph_spec("ur5slows", p[12], 400.0);
     sec.secure = Some(dir.clone());
+    // What is tested here is that a reader holds nothing up, not the secure graph's own
+    // latency: on the 2-core VM its p99 without any reader reached 32 ms (9× the plain
+    // graph's), and its tail then passed the monitor's 50 ms max age with no reader at
+    // all (2026-12-25, CI of 6bde95b). A reader that held the safety path up for longer
+    // is still a stop.
+    sec.safety_monitor.max_age_ms = Some(250.0);
     certs(&dir, &sec.hub_endpoint());
     let b = readers_against(&sec, &["-c".into(), dir.join("monitor.json5").display().to_string()], ROUNDS, WINDOW_S).await;
     eprintln!(
