@@ -41,6 +41,11 @@ async fn dashboard_in_headless_chromium_plots_and_swaps() {
     // clones a 58 ms stall 0.3 s into the stream (chromium starting beside the graph)
     // latched a stop before the page was looked at.
     spec.safety_monitor.deadline_ms = 100.0;
+    // The age of what arrives likewise (it follows the deadline): on a fresh CI clone the
+    // mapper fell 256 samples behind its two estimators while the page rendered, and the
+    // wrench reached the monitor 102.5 ms after its source stamp, a stop before the page
+    // was looked at. The rule itself is tested in services/core/tests/safety.rs.
+    spec.safety_monitor.max_age_ms = Some(1000.0);
     let hub = session(&spec.hub_args()).await;
     let _graph = spawn_graph(&spec, &hub);
     wait_for_wrench(&hub, wire, Duration::from_secs(60)).await;
