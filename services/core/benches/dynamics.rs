@@ -1,5 +1,6 @@
 //! Dynamics benchmarks: one call of each algorithm at a random state, for the UR5 and the
-//! Panda presets. Run: `cargo bench -p wrenchflow-core --bench dynamics`.
+//! Panda presets. Run: `cargo bench -p wrenchflow-core --bench dynamics`; against Pinocchio
+//! in the same run: `scripts/pinocchio_bench.sh` (docs/latency.md).
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};

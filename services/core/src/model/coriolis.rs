@@ -10,7 +10,7 @@
 use nalgebra::{DMatrix, DVector, DVectorView, Matrix6, Vector6};
 
 use super::spatial::{force_cross_bar_matrix, force_cross_matrix, motion_cross_matrix, Force, Motion};
-use super::{check_len, joint_motion, Data, Model};
+use super::{check_len, motion_subspace, parent_placement, Data, Model};
 
 /// `C(q, q̇)` into `data.c` (also fills `li_m_i`, `o_m_i`, `v`).
 pub fn coriolis_matrix<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f64]) -> &'a DMatrix<f64> {
@@ -18,8 +18,7 @@ pub fn coriolis_matrix<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f
     check_len("q", q, n);
     check_len("qd", qd, n);
     for i in 0..n {
-        let (xj, s) = joint_motion(model, i, q[i]);
-        let li = model.joint_placements[i].compose(&xj);
+        let (li, s) = (parent_placement(model, i, q[i]), motion_subspace(model, i));
         data.li_m_i[i] = li;
         let (o, v_parent) = match model.parents[i] {
             Some(p) => (data.o_m_i[p].compose(&li), data.v[p]),

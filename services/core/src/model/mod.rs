@@ -277,16 +277,44 @@ impl Data {
     }
 }
 
-/// Joint motion `X_J(q)` and motion subspace `S` (in the joint frame) of joint `i`.
+/// Joint motion `X_J(q)` of joint `i`, in the joint frame (any axis).
 #[inline]
-pub(crate) fn joint_motion(model: &Model, i: usize, q: f64) -> (SE3, Motion) {
+fn joint_transform(model: &Model, i: usize, q: f64) -> SE3 {
     let u = model.axes[i];
     match model.joint_types[i] {
-        JointType::Revolute | JointType::Continuous => {
-            (SE3::new(spatial::axis_angle(&u, q), Vector3::zeros()), Motion::new(Vector3::zeros(), u))
-        }
-        JointType::Prismatic => (SE3::new(Matrix3::identity(), u * q), Motion::new(u, Vector3::zeros())),
+        JointType::Revolute | JointType::Continuous => SE3::new(spatial::axis_angle(&u, q), Vector3::zeros()),
+        JointType::Prismatic => SE3::new(Matrix3::identity(), u * q),
     }
+}
+
+/// `li_m_i(q)`: joint `i`'s frame in its parent's, the fixed placement composed with the
+/// joint's motion. A revolute joint about a coordinate axis (every joint of the UR and Panda
+/// URDFs) turns two columns of the placement's rotation: 12 products instead of Rodrigues'
+/// formula and a 3×3 product, in every algorithm's forward pass.
+#[inline]
+pub(crate) fn parent_placement(model: &Model, i: usize, q: f64) -> SE3 {
+    let u = model.axes[i];
+    let xp = &model.joint_placements[i];
+    if matches!(model.joint_types[i], JointType::Revolute | JointType::Continuous) {
+        // The axis's index if it is ±e_k, with its sign.
+        let aligned = match (u.x, u.y, u.z) {
+            (x, 0.0, 0.0) if x.abs() == 1.0 => Some((0, x)),
+            (0.0, y, 0.0) if y.abs() == 1.0 => Some((1, y)),
+            (0.0, 0.0, z) if z.abs() == 1.0 => Some((2, z)),
+            _ => None,
+        };
+        if let Some((k, sign)) = aligned {
+            let (s, c) = (sign * q).sin_cos();
+            // Rotation about e_k mixes the two other columns a, b (in cyclic order k, a, b).
+            let (a, b) = ((k + 1) % 3, (k + 2) % 3);
+            let (ca, cb) = (xp.rot.column(a).into_owned(), xp.rot.column(b).into_owned());
+            let mut rot = xp.rot;
+            rot.set_column(a, &(ca * c + cb * s));
+            rot.set_column(b, &(cb * c - ca * s));
+            return SE3 { rot, trans: xp.trans };
+        }
+    }
+    xp.compose(&joint_transform(model, i, q))
 }
 
 /// Motion subspace `S` of joint `i` in its own frame (constant for 1-DoF joints).
@@ -304,8 +332,7 @@ pub(crate) fn motion_subspace(model: &Model, i: usize) -> Motion {
 pub(crate) fn update_placements(model: &Model, data: &mut Data, q: &[f64]) {
     assert_eq!(q.len(), model.nq, "q has {} entries, model has nq = {}", q.len(), model.nq);
     for i in 0..model.nv {
-        let (xj, _) = joint_motion(model, i, q[i]);
-        data.li_m_i[i] = model.joint_placements[i].compose(&xj);
+        data.li_m_i[i] = parent_placement(model, i, q[i]);
         data.o_m_i[i] = match model.parents[i] {
             Some(p) => data.o_m_i[p].compose(&data.li_m_i[i]),
             None => data.li_m_i[i],
@@ -316,4 +343,30 @@ pub(crate) fn update_placements(model: &Model, data: &mut Data, q: &[f64]) {
 #[inline]
 pub(crate) fn check_len(name: &str, v: &[f64], n: usize) {
     assert_eq!(v.len(), n, "{name} has {} entries, model has nv = {n}", v.len());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The coordinate-axis fast path of `parent_placement` against the general one, for
+    /// every ±e_k (the shipped URDFs have only +y and +z) and both joint kinds.
+    #[test]
+    fn a_joint_about_a_coordinate_axis_moves_as_rodrigues_says() {
+        let mut model = Robot::load("ur5").expect("preset").model;
+        let placement = SE3::from_xyz_rpy([0.1, -0.2, 0.3], [0.4, -0.5, 0.6]);
+        for axis in [Vector3::x(), Vector3::y(), Vector3::z(), -Vector3::x(), -Vector3::y(), -Vector3::z()] {
+            for kind in [JointType::Revolute, JointType::Continuous, JointType::Prismatic] {
+                model.axes[0] = axis;
+                model.joint_types[0] = kind;
+                model.joint_placements[0] = placement;
+                for q in [-2.7, -0.3, 0.0, 1.1, 3.0] {
+                    let fast = parent_placement(&model, 0, q);
+                    let general = placement.compose(&joint_transform(&model, 0, q));
+                    assert!((fast.rot - general.rot).abs().max() < 1e-14, "{axis:?} {kind:?} q = {q}");
+                    assert!((fast.trans - general.trans).abs().max() < 1e-14, "{axis:?} {kind:?} q = {q}");
+                }
+            }
+        }
+    }
 }

@@ -6,7 +6,7 @@
 use nalgebra::{DVector, Vector3};
 
 use super::spatial::{Force, Motion};
-use super::{check_len, joint_motion, motion_subspace, Data, Model};
+use super::{check_len, motion_subspace, parent_placement, Data, Model};
 
 /// One RNEA pass into `data.tau`. `None` velocities / accelerations are zero; without
 /// gravity the result is `M q̈ + C q̇`. Written as one function so `g` and `C q̇` cost a
@@ -23,8 +23,7 @@ fn rnea_pass(model: &Model, data: &mut Data, q: &[f64], qd: Option<&[f64]>, qdd:
     // Gravity enters as a fictitious upward acceleration of the base.
     let a0 = Motion::new(if with_gravity { -model.gravity } else { Vector3::zeros() }, Vector3::zeros());
     for i in 0..n {
-        let (xj, s) = joint_motion(model, i, q[i]);
-        let li = model.joint_placements[i].compose(&xj);
+        let (li, s) = (parent_placement(model, i, q[i]), motion_subspace(model, i));
         data.li_m_i[i] = li;
         data.o_m_i[i] = match model.parents[i] {
             Some(p) => data.o_m_i[p].compose(&li),

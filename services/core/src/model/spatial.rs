@@ -82,10 +82,22 @@ impl SE3 {
     pub fn act_inertia(&self, y: &Inertia) -> Inertia {
         let h = self.rot * y.h;
         let p = &self.trans;
-        let sp = skew(p);
-        let sh = skew(&h);
-        // Parallel-axis theorem written with the first moment, so a zero mass stays exact.
-        let i_o = self.rot * y.i_o * self.rot.transpose() - (sh * sp + sp * sh + sp * sp * y.mass);
+        // Parallel-axis theorem written with the first moment, so a zero mass stays exact:
+        // i_o − ([h]×[p]× + [p]×[h]× + m [p]×²), with [a]×[b]× = b aᵀ − (a·b) 1 and
+        // u = h + m p / 2, is i_o − (p uᵀ + u pᵀ) + 2 (u·p) 1: outer products, not 3×3 products.
+        // Both terms are symmetric: the upper triangle is computed, the lower one copied.
+        let u = h + p * (0.5 * y.mass);
+        let d = 2.0 * u.dot(p);
+        let (r, t) = (&self.rot, self.rot * y.i_o);
+        let mut i_o = Matrix3::zeros();
+        for a in 0..3 {
+            for b in a..3 {
+                let rir = t[(a, 0)] * r[(b, 0)] + t[(a, 1)] * r[(b, 1)] + t[(a, 2)] * r[(b, 2)];
+                let v = rir - (p[a] * u[b] + u[a] * p[b]) + if a == b { d } else { 0.0 };
+                i_o[(a, b)] = v;
+                i_o[(b, a)] = v;
+            }
+        }
         Inertia { mass: y.mass, h: h + p * y.mass, i_o }
     }
 }
