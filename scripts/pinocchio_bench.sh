@@ -7,8 +7,9 @@
 # the same pool of random states, one call per iteration, the median of 41 batches) and then
 # ours (the criterion bench `dynamics`), alternating, because this VM's speed comes in bursts.
 # Prints per robot and algorithm the median over rounds of each side's per-call median, and
-# ours over Pinocchio's. Pinocchio comes from PyPI's `pin` wheels (C++ headers and libraries
-# under site-packages/cmeel.prefix); the C++ is built like our release code (-O3, no -march).
+# the median and range of ours over Pinocchio's within a round. Pinocchio comes from PyPI's
+# `pin` wheels (C++ headers and libraries under site-packages/cmeel.prefix); the C++ is built
+# like our release code (-O3, no -march).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS="${1:-3}"
@@ -43,7 +44,7 @@ for r in $(seq 1 "$ROUNDS"); do
   echo "round $r/$ROUNDS: ours (criterion)" >&2
   cargo bench -q -p wrenchflow-core --bench dynamics -- --warm-up-time 1 --measurement-time 3 >/dev/null 2>&1
   for robot in ur5 panda; do
-    for alg in rnea crba coriolis_matrix forward_dynamics frame_jacobian; do
+    for alg in rnea crba coriolis_matrix forward_dynamics aba frame_jacobian; do
       est="target/criterion/$robot/$alg/new/estimates.json"
       ns=$("$PY" -c "import json,sys; print(round(json.load(open(sys.argv[1]))['median']['point_estimate'], 1))" "$est")
       echo "$r $robot $alg $ns" >> "$OUT/ours.txt"
@@ -55,19 +56,26 @@ done
 import statistics, sys
 ours, pin = {}, {}
 for line in open(sys.argv[1]):
-    _, robot, alg, ns = line.split()
-    ours.setdefault((robot, alg), []).append(float(ns))
+    r, robot, alg, ns = line.split()
+    ours[(int(r), robot, alg)] = float(ns)
 for line in open(sys.argv[2]):
-    _, robot, alg, med, _best = line.split()
-    pin.setdefault((robot, alg), []).append(float(med))
-# Ours ↔ Pinocchio's: forward dynamics is CRBA + Cholesky here, ABA there; Pinocchio's CRBA
+    r, robot, alg, med, _best = line.split()
+    pin[(int(r), robot, alg)] = float(med)
+rounds = range(1, int(sys.argv[3]) + 1)
+# Ours <-> Pinocchio's: forward dynamics is CRBA + Cholesky here, ABA there; Pinocchio's CRBA
 # fills the upper triangle (crba_full: and the copy to the lower one, what ours returns).
 pairs = [("rnea", "rnea"), ("crba", "crba"), ("crba", "crba_world"), ("crba", "crba_full"),
-         ("coriolis_matrix", "coriolis_matrix"), ("forward_dynamics", "aba"), ("frame_jacobian", "frame_jacobian")]
-print(f"ns per call, median over {sys.argv[3]} alternating rounds (each side's own median per round)")
-print(f"{'robot':6} {'ours':17} {'ns':>8} {'pinocchio':16} {'ns':>8} {'ours/pin':>8}")
+         ("coriolis_matrix", "coriolis_matrix"), ("forward_dynamics", "aba"), ("aba", "aba"),
+         ("frame_jacobian", "frame_jacobian")]
+# The ratio is taken within each round (the two sides minutes apart, not tens of minutes),
+# then its median and range over the rounds.
+print(f"ns per call, median over {len(rounds)} alternating rounds; ours/pin: the median (min-max) of each round's ratio")
+print(f"{'robot':6} {'ours':17} {'ns':>8} {'pinocchio':16} {'ns':>8} {'ours/pin':>8}  range")
 for robot in ("ur5", "panda"):
     for a, b in pairs:
-        o, p = statistics.median(ours[(robot, a)]), statistics.median(pin[(robot, b)])
-        print(f"{robot:6} {a:17} {o:8.1f} {b:16} {p:8.1f} {o / p:8.2f}")
+        o = [ours[(r, robot, a)] for r in rounds]
+        p = [pin[(r, robot, b)] for r in rounds]
+        ratios = [x / y for x, y in zip(o, p)]
+        print(f"{robot:6} {a:17} {statistics.median(o):8.1f} {b:16} {statistics.median(p):8.1f} "
+              f"{statistics.median(ratios):8.2f}  {min(ratios):.2f}-{max(ratios):.2f}")
 EOF

@@ -60,6 +60,12 @@ fn bench_robot(c: &mut Criterion, name: &str) {
             black_box(forward_dynamics(model, &mut data, &s.q[k], &s.qd[k], &s.qdd[k])[0]);
         })
     });
+    g.bench_function("aba", |b| {
+        b.iter(|| {
+            let k = s.next();
+            black_box(aba(model, &mut data, &s.q[k], &s.qd[k], &s.qdd[k])[0]);
+        })
+    });
     g.bench_function("frame_jacobian", |b| {
         b.iter(|| {
             let k = s.next();

@@ -334,6 +334,7 @@ fn algorithms_do_not_allocate_after_data_new() {
             coriolis_transpose_times_qd(&model, &mut data, &q, &qd);
             forward_dynamics(&model, &mut data, &q, &qd, &qdd);
             forward_dynamics_with_external(&model, &mut data, &q, &qd, &qdd, &qd);
+            aba(&model, &mut data, &q, &qd, &qdd);
             let _ = friction_torque(&Friction::default(), 0.3);
         });
         assert_eq!(allocs, 0, "{}: {allocs} allocations in the algorithms", model.name);

@@ -16,6 +16,7 @@
 //! must be 6×nv): a wrong length is a programming error and panics. Services validate
 //! message lengths before calling in.
 
+pub mod aba;
 pub mod config;
 pub mod coriolis;
 pub mod crba;
@@ -28,6 +29,7 @@ pub mod rnea;
 pub mod spatial;
 pub mod urdf;
 
+pub use aba::aba;
 pub use config::{ConfigError, JointParams, Robot, RobotConfig, VelocityTiming, PRESETS};
 pub use coriolis::{coriolis_matrix, coriolis_transpose_times_qd};
 pub use crba::crba;
@@ -38,7 +40,7 @@ pub use kinematics::{forward_kinematics, frame_placement, tool_pose};
 pub use rnea::{coriolis_times_qd, gravity, nonlinear_effects, rnea, rnea_with_external};
 pub use spatial::{Force, Inertia, Motion, SE3};
 
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Kind of a moving joint.
@@ -247,6 +249,14 @@ pub struct Data {
     pub(crate) o_ycrb: Vec<Matrix6<f64>>,
     pub(crate) o_bcrb: Vec<Matrix6<f64>>,
     pub(crate) tmp: DVector<f64>,
+    // ABA: articulated inertias and bias forces, `U = I^A S`, `D = Sᵀ U`, `u = τ − Sᵀ p^A`,
+    // velocity-product accelerations `c`.
+    pub(crate) ia: Vec<Matrix6<f64>>,
+    pub(crate) pa: Vec<Vector6<f64>>,
+    pub(crate) ua: Vec<Vector6<f64>>,
+    pub(crate) da: Vec<f64>,
+    pub(crate) uu: Vec<f64>,
+    pub(crate) ca: Vec<Motion>,
 }
 
 impl Data {
@@ -273,6 +283,12 @@ impl Data {
             o_ycrb: vec![Matrix6::zeros(); n],
             o_bcrb: vec![Matrix6::zeros(); n],
             tmp: DVector::zeros(n),
+            ia: vec![Matrix6::zeros(); n],
+            pa: vec![Vector6::zeros(); n],
+            ua: vec![Vector6::zeros(); n],
+            da: vec![0.0; n],
+            uu: vec![0.0; n],
+            ca: vec![Motion::zero(); n],
         }
     }
 }
