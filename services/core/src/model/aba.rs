@@ -5,9 +5,9 @@
 //!
 //! Local frames, `[linear; angular]` 6-vectors; joint armature adds to `D_i = Sᵀ I^A S`
 //! as it adds to `M_ii`.
-use nalgebra::{DVector, Matrix3, Matrix6, Vector6};
+use nalgebra::{DVector, Matrix3, Matrix6};
 
-use super::spatial::{skew, Force, Motion, SE3};
+use super::spatial::{skew, Motion, SE3};
 use super::{check_len, motion_subspace, parent_placement, Data, Model};
 
 /// Joint accelerations for joint torque `tau` into `data.ddq` (also fills `li_m_i`, `o_m_i`,
@@ -55,8 +55,7 @@ pub fn aba<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f64], tau: &[
             let pa = data.pa[i] + ia * data.ca[i].to_vector6() + u_col * (u / d);
             let xf = force_transform(&data.li_m_i[i]);
             data.ia[p] += xf * ia * xf.transpose();
-            let fp = data.li_m_i[i].act_force(&force(&pa));
-            data.pa[p] += fp.to_vector6();
+            data.pa[p] += xf * pa;
         }
     }
     // Pass 3, root to tip: accelerations. Gravity enters as an upward acceleration of the base.
@@ -71,10 +70,6 @@ pub fn aba<'a>(model: &Model, data: &'a mut Data, q: &[f64], qd: &[f64], tau: &[
         data.a[i] = a.add(&motion_subspace(model, i).scale(qdd));
     }
     &data.ddq
-}
-
-fn force(v: &Vector6<f64>) -> Force {
-    Force { lin: v.fixed_rows::<3>(0).into_owned(), ang: v.fixed_rows::<3>(3).into_owned() }
 }
 
 /// The 6×6 matrix of `x.act_force` on `[f; n]`: `[[R, 0], [[t]× R, R]]`.
