@@ -20,6 +20,10 @@ Usage:
   error_breakdown.py events RECORDING.csv EST.csv
       collision events (rising edges) with |F|, UR's |F| and max |qd| there; peaks > 25 N
       per 0.5 s window.
+  error_breakdown.py noise RECORDING.csv EST.csv [SKIP_S]
+      after SKIP_S (default 1) s: the force error's bias and sd per axis, the RMS of its
+      sample-to-sample change (fx), the fx error RMS after 5 and 20 ms moving means, and the
+      |F| error RMS within 40 ms of a joint velocity reversal and elsewhere.
   error_breakdown.py after-step RECORDING.csv EST.csv T_ON
       force error vector RMS (N) in windows 0-20, 20-50, 50-100, 100-200, 200-500 and
       500-2000 ms after a load step at T_ON s.
@@ -61,6 +65,39 @@ def startup(rec, est):
     t0 = float(d[0]["t"])
     err = [(float(a["t"]) - t0, norm(b, "fext_") - norm(a, "fext_")) for a, b in zip(d, e)]
     print(f"all {rms([x for _, x in err]):.3f} first0.2 {rms([x for t, x in err if t < 0.2]):.3f} after {rms([x for t, x in err if t >= 0.2]):.3f}")
+
+
+def noise(rec, est, skip_s="1"):
+    d, e = rows(rec), rows(est)
+    t0, dt = float(d[0]["t"]), float(d[1]["t"]) - float(d[0]["t"])
+    keep = [k for k, r in enumerate(d) if float(r["t"]) - t0 >= float(skip_s)]
+    err = {a: [float(e[k]["fext_" + a]) - float(d[k]["fext_" + a]) for k in keep] for a in AX}
+    parts = []
+    for a in AX:
+        m, sd = mean_sd(err[a])
+        parts.append(f"{a} bias {m:+.3f} sd {sd:.3f}")
+    x = err[AX[0]]
+    step = rms([x[i] - x[i - 1] for i in range(1, len(x))])
+
+    def moving_mean(v, w):
+        out, acc = [], 0.0
+        for i, y in enumerate(v):
+            acc += y - (v[i - w] if i >= w else 0.0)
+            out.append(acc / min(i + 1, w))
+        return out
+
+    means = " ".join(f"{ms} ms {rms(moving_mean(x, max(1, round(ms * 1e-3 / dt)))):.3f}" for ms in (5, 20))
+    n = joints(d[0].keys(), "qd_")
+    qd = [[float(r[f"qd_{j + 1}"]) for j in range(n)] for r in d]
+    w = max(1, round(0.040 / dt))
+    near = [False] * len(d)
+    for k in range(1, len(d)):
+        if any(qd[k - 1][j] * qd[k][j] < 0 for j in range(n)):
+            for m in range(max(0, k - w), min(len(d), k + w)):
+                near[m] = True
+    f_err = {k: norm(e[k], "fext_") - norm(d[k], "fext_") for k in keep}
+    print(f"{'; '.join(parts)}; {AX[0]} step rms {step:.4f}; {AX[0]} after moving means {means}; "
+          f"|F| near a reversal {rms([v for k, v in f_err.items() if near[k]]):.3f} elsewhere {rms([v for k, v in f_err.items() if not near[k]]):.3f}")
 
 
 def transitions(est_dir, names):
@@ -188,7 +225,7 @@ def after_step(rec, est, t_on):
 
 if __name__ == "__main__":
     cmd, args = sys.argv[1] if len(sys.argv) > 1 else "", sys.argv[2:]
-    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events, "after-step": after_step, "rest-joints": rest_joints}
+    fns = {"startup": startup, "by-reference": by_reference, "chatter": chatter, "events": events, "after-step": after_step, "rest-joints": rest_joints, "noise": noise}
     if cmd == "transitions" and len(args) >= 2:
         transitions(args[0], args[1:])
     elif cmd in fns:
