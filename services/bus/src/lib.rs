@@ -122,6 +122,7 @@ impl Received {
 /// saw a stage grow by ~100 MB after one stall; `wrenchflow bench soak`).
 pub struct Subscription {
     rx: flume::Receiver<Received>,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
@@ -138,10 +139,24 @@ impl Subscription {
             Err(flume::TryRecvError::Disconnected) => Err(flume::RecvError::Disconnected),
         }
     }
+    /// Samples a [`subscribe_latest`] queue dropped, oldest first, so far (0 for a
+    /// blocking one).
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 /// Depth of a [`Subscription`]'s FIFO.
 pub const SUBSCRIPTION_DEPTH: usize = 16384;
+
+/// What a full subscription queue does with the next sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Full {
+    /// Blocks Zenoh's receive thread: back-pressure, as Zenoh's own FIFO does.
+    Block,
+    /// Drops the oldest queued sample, counted.
+    DropOldest,
+}
 
 pub async fn subscribe(session: &Session, key: String) -> anyhow::Result<Subscription> {
     subscribe_all(session, &[key]).await
@@ -149,7 +164,22 @@ pub async fn subscribe(session: &Session, key: String) -> anyhow::Result<Subscri
 
 /// One subscription per key expression, merged into one FIFO in arrival order.
 pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result<Subscription> {
-    let (tx, rx) = flume::bounded(SUBSCRIPTION_DEPTH);
+    subscribe_with(session, keys, SUBSCRIPTION_DEPTH, Full::Block).await
+}
+
+/// A subscription that holds at most the newest `depth` samples: when full it drops the
+/// oldest, counted ([`Subscription::dropped`]) and logged at each new power of two. For an
+/// input whose late samples are worth nothing because another input carries the same
+/// values in order — never for a stream that must be lossless. Its memory is bounded by
+/// `depth` whatever the backlog, and it never holds the publisher back.
+pub async fn subscribe_latest(session: &Session, key: String, depth: usize) -> anyhow::Result<Subscription> {
+    subscribe_with(session, &[key], depth.max(1), Full::DropOldest).await
+}
+
+async fn subscribe_with(session: &Session, keys: &[String], depth: usize, full: Full) -> anyhow::Result<Subscription> {
+    use std::sync::atomic::Ordering::Relaxed;
+    let (tx, rx) = flume::bounded(depth);
+    let dropped = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let mut subscribers = Vec::with_capacity(keys.len());
     // The deepest the queue has been: a new power of two from 256 up is logged, so a
     // stage that fell behind its input says so, and by how much.
@@ -157,25 +187,48 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
     let names = keys.join(", ");
     for key in keys {
         let tx = tx.clone();
-        let high_water = high_water.clone();
+        // The callback takes the oldest sample off a full drop-oldest queue itself.
+        let oldest = (full == Full::DropOldest).then(|| rx.clone());
+        let (high_water, dropped) = (high_water.clone(), dropped.clone());
         let names = names.clone();
         let received = std::sync::atomic::AtomicU64::new(0);
         let subscriber = session
             .declare_subscriber(key.clone())
             .callback(move |s: zenoh::sample::Sample| {
                 let payload = zenoh::bytes::ZBytes::from(s.payload().to_bytes().into_owned());
-                let r = Received { key_expr: s.key_expr().clone().into_owned(), payload, timestamp: s.timestamp().copied() };
-                // Blocks Zenoh's receive thread when full: back-pressure, as Zenoh's own FIFO does.
-                let _ = tx.send(r);
+                let mut r = Received { key_expr: s.key_expr().clone().into_owned(), payload, timestamp: s.timestamp().copied() };
+                match full {
+                    Full::Block => {
+                        let _ = tx.send(r);
+                    }
+                    Full::DropOldest => loop {
+                        match tx.try_send(r) {
+                            Err(flume::TrySendError::Full(back)) => {
+                                // The consumer may have taken it meanwhile: then nothing is dropped.
+                                if oldest.as_ref().is_some_and(|o| o.try_recv().is_ok()) {
+                                    let n = dropped.fetch_add(1, Relaxed) + 1;
+                                    if n.is_power_of_two() {
+                                        tracing::info!(
+                                            dropped = n,
+                                            "{n} samples of {names} dropped, oldest first: this stage fell behind its input"
+                                        );
+                                    }
+                                }
+                                r = back;
+                            }
+                            _ => break,
+                        }
+                    },
+                }
                 // `len` takes the channel's lock again: looked at every 64th sample only.
-                if !received.fetch_add(1, std::sync::atomic::Ordering::Relaxed).is_multiple_of(64) {
+                if !received.fetch_add(1, Relaxed).is_multiple_of(64) {
                     return;
                 }
                 let depth = tx.len();
                 if depth >= 256 {
                     // The largest power of two reached (the queue may pass one between two looks).
                     let level = 1usize << (usize::BITS - 1 - depth.leading_zeros());
-                    if high_water.fetch_max(level, std::sync::atomic::Ordering::Relaxed) < level {
+                    if high_water.fetch_max(level, Relaxed) < level {
                         tracing::info!(depth = level, "{level} samples queued on {names}: this stage fell behind its input");
                     }
                 }
@@ -184,7 +237,7 @@ pub async fn subscribe_all(session: &Session, keys: &[String]) -> anyhow::Result
             .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))?;
         subscribers.push(subscriber);
     }
-    Ok(Subscription { rx, _subscribers: subscribers })
+    Ok(Subscription { rx, dropped, _subscribers: subscribers })
 }
 
 /// The keys of the liveliness tokens alive under `keyexpr`, as one query answers them.

@@ -196,7 +196,13 @@ impl Recorder {
         writer.write_to_known_channel(&header, payload).map_err(|source| RecordingError::Mcap { path: path.clone(), source })?;
         self.chunk_opened.get_or_insert_with(Instant::now);
         self.chunk_bytes += MESSAGE_RECORD_OVERHEAD + payload.len() as u64;
-        *self.stats.messages_per_topic.entry(topic.to_string()).or_insert(0) += 1;
+        // The topic's key is allocated once, not per message.
+        match self.stats.messages_per_topic.get_mut(topic) {
+            Some(n) => *n += 1,
+            None => {
+                self.stats.messages_per_topic.insert(topic.to_string(), 1);
+            }
+        }
         self.stats.messages += 1;
         if self.chunk_bytes >= self.opts.chunk_size_bytes {
             self.flush()?;

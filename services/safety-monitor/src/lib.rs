@@ -17,7 +17,9 @@
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
-use wrenchflow_bus::{decode, serve, subscribe, text, CancellationToken, Node, Pub, Qos, RobotArgs, Service, StatusHandle};
+use wrenchflow_bus::{
+    decode, serve, subscribe, subscribe_latest, text, CancellationToken, Node, Pub, Qos, RobotArgs, Service, StatusHandle,
+};
 use wrenchflow_core::keys::{stage, Keys};
 use wrenchflow_core::model::Robot;
 use wrenchflow_core::msg::{ActiveEstimator, ExternalTorque, Header, SafetyEvent, SourceEnd, StopAck, StopCause, Wrench};
@@ -293,11 +295,11 @@ impl Outputs {
         Ok(())
     }
 
-    fn detail(&self, mon: &SafetyMonitor) {
+    fn detail(&self, mon: &SafetyMonitor, ext_dropped: u64) {
         let c = mon.counts();
         let cfg = mon.config();
         self.status.set_detail(format!(
-            "mode={} stop_id={} cause={} limit={:.1} N region={} persistence={:.1} ms deadline={:.1} ms max_age={:.1} ms active={} |F|={:.1} N stops={} resets={} refused={} gaps={} dropped={} too_old={} non_finite={} malformed={}",
+            "mode={} stop_id={} cause={} limit={:.1} N region={} persistence={:.1} ms deadline={:.1} ms max_age={:.1} ms active={} |F|={:.1} N stops={} resets={} refused={} gaps={} dropped={} too_old={} non_finite={} malformed={} ext_torque_late={}",
             if mon.is_stopped() { "protective_stop" } else { "running" },
             mon.stop_id(),
             cause_name(mon.stop_cause()),
@@ -315,10 +317,14 @@ impl Outputs {
             c.stale_dropped,
             c.too_old,
             c.non_finite,
-            c.malformed
+            c.malformed,
+            ext_dropped
         ));
     }
 }
+
+/// The newest estimator torques the monitor keeps (64 ms at 4 kHz with one estimator).
+const EXT_TORQUE_DEPTH: usize = 256;
 
 /// `wf/{robot}/alive/{stage}/{instance}` → (stage, instance).
 fn parse_alive<'a>(prefix: &str, key: &'a str) -> Option<(&'a str, &'a str)> {
@@ -387,10 +393,15 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
         events: Pub::declare(session, keys.safety_events(), Qos::Safety).await?,
         status: status.clone(),
     };
-    out.detail(&mon);
+    out.detail(&mon, 0);
 
     let wrench_sub = subscribe(session, keys.wrench()).await?;
-    let ext_sub = subscribe(session, keys.ext_torque_all()).await?;
+    // The estimators' torques are judged here one hop before the wrench that carries the
+    // active one's again (its `tau_ext`, under the same rules): a late one is worth nothing
+    // and is dropped, oldest first, rather than queued — under load the loop serves the
+    // wrench first, and this queue fell 4 096 samples (1 s) behind it in the 4 kHz soak,
+    // 3 MB of memory for judgements the wrench had made already.
+    let ext_sub = subscribe_latest(session, keys.ext_torque_all(), EXT_TORQUE_DEPTH).await?;
     let ack_sub = subscribe(session, keys.safety_ack()).await?;
     let end_sub = subscribe(session, keys.source_end()).await?;
     let fault_sub = subscribe(session, keys.drive_fault()).await?;
@@ -439,7 +450,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
                 out.state(&mon, h).await?;
                 ticks += 1;
                 if ticks.is_multiple_of(ticks_per_detail) {
-                    out.detail(&mon);
+                    out.detail(&mon, ext_sub.dropped());
                 }
             }
             s = alive_sub.recv_async() => {
@@ -520,7 +531,7 @@ async fn monitor(node: Node, config: SafetyConfig, shutdown: CancellationToken) 
                 if let Err(e) = reply {
                     status.error(format!("replying on {reset_key}: {e}"));
                 }
-                out.detail(&mon);
+                out.detail(&mon, ext_sub.dropped());
             }
             s = wrench_sub.recv_async() => {
                 let Ok(s) = s else { break };

@@ -272,7 +272,7 @@ enum Command {
         keys: Vec<String>,
         /// Go on in a new file once the current one holds this many MB: the parts are
         /// `{stem}_0000.mcap`, `{stem}_0001.mcap`, … beside -o, each a whole MCAP file
-        /// [default: 0, one file].
+        /// (0: one file).
         #[arg(long, value_name = "MB", default_value_t = 0.0)]
         split_mb: f64,
     },
