@@ -201,24 +201,21 @@ async fn subscribe_with(session: &Session, keys: &[String], depth: usize, full: 
                     Full::Block => {
                         let _ = tx.send(r);
                     }
-                    Full::DropOldest => loop {
-                        match tx.try_send(r) {
-                            Err(flume::TrySendError::Full(back)) => {
-                                // The consumer may have taken it meanwhile: then nothing is dropped.
-                                if oldest.as_ref().is_some_and(|o| o.try_recv().is_ok()) {
-                                    let n = dropped.fetch_add(1, Relaxed) + 1;
-                                    if n.is_power_of_two() {
-                                        tracing::info!(
-                                            dropped = n,
-                                            "{n} samples of {names} dropped, oldest first: this stage fell behind its input"
-                                        );
-                                    }
+                    Full::DropOldest => {
+                        while let Err(flume::TrySendError::Full(back)) = tx.try_send(r) {
+                            // The consumer may have taken it meanwhile: then nothing is dropped.
+                            if oldest.as_ref().is_some_and(|o| o.try_recv().is_ok()) {
+                                let n = dropped.fetch_add(1, Relaxed) + 1;
+                                if n.is_power_of_two() {
+                                    tracing::info!(
+                                        dropped = n,
+                                        "{n} samples of {names} dropped, oldest first: this stage fell behind its input"
+                                    );
                                 }
-                                r = back;
                             }
-                            _ => break,
+                            r = back;
                         }
-                    },
+                    }
                 }
                 // `len` takes the channel's lock again: looked at every 64th sample only.
                 if !received.fetch_add(1, Relaxed).is_multiple_of(64) {
