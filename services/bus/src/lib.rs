@@ -188,7 +188,7 @@ async fn subscribe_with(session: &Session, keys: &[String], depth: usize, full: 
     for key in keys {
         let tx = tx.clone();
         // The callback takes the oldest sample off a full drop-oldest queue itself.
-        let oldest = (full == Full::DropOldest).then(|| rx.clone());
+        let oldest = rx.clone();
         let (high_water, dropped) = (high_water.clone(), dropped.clone());
         let names = names.clone();
         let received = std::sync::atomic::AtomicU64::new(0);
@@ -204,7 +204,7 @@ async fn subscribe_with(session: &Session, keys: &[String], depth: usize, full: 
                     Full::DropOldest => {
                         while let Err(flume::TrySendError::Full(back)) = tx.try_send(r) {
                             // The consumer may have taken it meanwhile: then nothing is dropped.
-                            if oldest.as_ref().is_some_and(|o| o.try_recv().is_ok()) {
+                            if oldest.try_recv().is_ok() {
                                 let n = dropped.fetch_add(1, Relaxed) + 1;
                                 if n.is_power_of_two() {
                                     tracing::info!(
